@@ -1,0 +1,344 @@
+"""``MSRSEnv``: a batched, TensorDict-native TorchRL environment for the pivoting cube lattice."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from msrs_torchrl import lattice
+
+__all__ = ["MSRSEnv", "goal_reward", "GOAL_SAMPLERS", "START_MODES"]
+
+GOAL_SAMPLERS = ("growth", "uniform")
+START_MODES = ("line", "random", "given")
+INVALID_ACTION_MODES = ("raise", "noop")
+
+
+def goal_reward(
+    achieved_goal: torch.Tensor,
+    next_achieved_goal: torch.Tensor,
+    desired_goal: torch.Tensor,
+    distance_scale: float = 40.0,
+    success_reward: float = 10.0,
+    noop_reward: float = -1.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The spec's reward for transitions ``s -> s'`` under goal ``g``, vectorised.
+
+    Inputs are int64 configurations ``(*batch, n, 3)`` in module 0's frame: ``s``
+    (``achieved_goal``), ``s'`` (``("next", "achieved_goal")``) and ``g``
+    (``desired_goal``). Returns ``reward (*batch, 1)`` float32 and ``terminated
+    (*batch, 1)`` bool (``s'`` matches ``g``):
+
+    * ``success_reward`` when ``s'`` matches ``g``;
+    * ``noop_reward`` when the configuration did not change (the no-op, or an invalid
+      action that was ignored) before success;
+    * otherwise ``(D(s, g) - D(s', g)) / distance_scale``, ``D`` the Hungarian distance.
+    """
+    success = lattice.matches_goal(next_achieved_goal, desired_goal)
+    unchanged = (achieved_goal == next_achieved_goal).flatten(-2).all(-1)
+    progress = lattice.assignment_distance(achieved_goal, desired_goal) - lattice.assignment_distance(
+        next_achieved_goal, desired_goal
+    )
+    reward = torch.where(
+        success,
+        torch.as_tensor(success_reward, dtype=progress.dtype),
+        torch.where(unchanged, torch.as_tensor(noop_reward, dtype=progress.dtype), progress / distance_scale),
+    )
+    return reward.to(torch.float32).unsqueeze(-1), success.unsqueeze(-1)
+
+
+class MSRSEnv(EnvBase):
+    """Goal-conditioned reconfiguration of ``num_modules`` pivoting cubes, batched.
+
+    Observation keys (all shaped ``(*batch_size, ...)``): ``positions`` (n, 3) int64 in
+    module 0's frame, ``achieved_goal`` (equal to ``positions``), ``desired_goal`` (n, 3)
+    int64, ``action_mask`` (48 n + 1) bool. The action is ``Categorical(48 n + 1)``
+    numbered as in the spec (no-op last). ``terminated`` is success, ``truncated`` is
+    ``max_steps`` reached.
+
+    Args:
+        num_modules: modules in the satellite (>= 2).
+        batch_size: environments stepped together.
+        max_steps: step limit per episode (the paper: 16 for 4 modules, 25 for 6).
+        goal_sampler: ``"growth"`` (the paper's random growth) or ``"uniform"`` (uniform
+            over every cell set of n face-connected cells that contains the origin).
+        start: ``"line"`` (the paper's line along y), ``"random"`` (a random labelled
+            configuration) or ``"given"`` (``start_positions`` for every environment).
+        start_positions: the configuration for ``start="given"``.
+        episodes_per_goal: a new goal is drawn after this many episodes of an environment
+            (the published code: 10 for 4 modules, 15 for 6).
+        distance_scale, success_reward, noop_reward: the reward's constants (spec).
+        invalid_action: ``"raise"`` (a forbidden action is an error naming the
+            environments and actions) or ``"noop"`` (it leaves the configuration
+            unchanged and earns the no-op reward: the paper's ablation without a mask).
+        seed: seed of the environment's ``torch.Generator``.
+
+    The environment is stateful: it keeps each environment's configuration, goal and
+    step count, so ``step`` reads only ``action`` from its input. ``reset(td)`` with
+    ``positions`` and/or ``desired_goal`` in ``td`` starts from / plans to those.
+    """
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        num_modules: int = 4,
+        batch_size: Sequence[int] | torch.Size = (1,),
+        max_steps: int = 16,
+        goal_sampler: str = "growth",
+        start: str = "line",
+        start_positions=None,
+        episodes_per_goal: int = 1,
+        distance_scale: float = 40.0,
+        success_reward: float = 10.0,
+        noop_reward: float = -1.0,
+        invalid_action: str = "raise",
+        device: torch.device | str | None = None,
+        seed: int | None = None,
+    ):
+        if isinstance(num_modules, bool) or not isinstance(num_modules, int):
+            raise TypeError(f"num_modules must be an int, got {num_modules!r}")
+        if not 2 <= num_modules <= lattice.MAX_MODULES:
+            raise ValueError(f"num_modules must be in [2, {lattice.MAX_MODULES}], got {num_modules}")
+        if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
+            raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
+        if isinstance(episodes_per_goal, bool) or not isinstance(episodes_per_goal, int) or episodes_per_goal < 1:
+            raise ValueError(f"episodes_per_goal must be an int >= 1, got {episodes_per_goal!r}")
+        if goal_sampler not in GOAL_SAMPLERS:
+            raise ValueError(f"goal_sampler must be one of {GOAL_SAMPLERS}, got {goal_sampler!r}")
+        if start not in START_MODES:
+            raise ValueError(f"start must be one of {START_MODES}, got {start!r}")
+        if invalid_action not in INVALID_ACTION_MODES:
+            raise ValueError(f"invalid_action must be one of {INVALID_ACTION_MODES}, got {invalid_action!r}")
+        if not distance_scale > 0:
+            raise ValueError(f"distance_scale must be > 0, got {distance_scale!r}")
+        batch_size = torch.Size(batch_size)
+        if any(b < 1 for b in batch_size):
+            raise ValueError(f"batch_size must be positive, got {tuple(batch_size)}")
+        super().__init__(batch_size=batch_size, device=device)
+        self.num_modules = num_modules
+        self.num_actions = lattice.num_actions(num_modules)
+        self.max_steps = max_steps
+        self.goal_sampler = goal_sampler
+        self.start = start
+        self.episodes_per_goal = episodes_per_goal
+        self.distance_scale = float(distance_scale)
+        self.success_reward = float(success_reward)
+        self.noop_reward = float(noop_reward)
+        self.invalid_action = invalid_action
+        if start == "given":
+            if start_positions is None:
+                raise ValueError('start="given" needs start_positions')
+            self.start_positions = lattice.validate_configurations(start_positions, num_modules, "start_positions")
+            if self.start_positions.dim() != 2:
+                raise ValueError("start_positions must be one configuration of shape (n, 3)")
+        elif start_positions is not None:
+            raise ValueError(f'start_positions is only used with start="given", not start={start!r}')
+        else:
+            self.start_positions = lattice.line_configuration(num_modules)
+        self._make_specs()
+        self._num_envs = batch_size.numel()
+        flat = (self._num_envs,)
+        n = num_modules
+        self._positions = torch.zeros(*flat, n, 3, dtype=torch.int64, device=self.device)
+        self._goals = torch.zeros(*flat, n, 3, dtype=torch.int64, device=self.device)
+        self._distance = torch.zeros(flat, dtype=torch.float32, device=self.device)
+        self._steps = torch.zeros(flat, dtype=torch.int64, device=self.device)
+        self._episodes_on_goal = torch.full(flat, episodes_per_goal, dtype=torch.int64, device=self.device)
+        self._mask = torch.zeros(*flat, self.num_actions, dtype=torch.bool, device=self.device)
+        self._generator = torch.Generator()
+        self._set_seed(seed)
+
+    # ------------------------------------------------------------------ specs
+
+    def _make_specs(self) -> None:
+        n, shape = self.num_modules, self.batch_size
+        cells = Bounded(low=-(n - 1), high=n - 1, shape=(*shape, n, 3), dtype=torch.int64, device=self.device)
+        self.observation_spec = Composite(
+            positions=cells,
+            achieved_goal=cells.clone(),
+            desired_goal=cells.clone(),
+            action_mask=Binary(n=self.num_actions, shape=(*shape, self.num_actions), dtype=torch.bool, device=self.device),
+            shape=shape,
+            device=self.device,
+        )
+        self.action_spec = Categorical(self.num_actions, shape=shape, dtype=torch.int64, device=self.device)
+        self.reward_spec = Unbounded(shape=(*shape, 1), dtype=torch.float32, device=self.device)
+        flag = Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=self.device)
+        self.done_spec = Composite(
+            done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=shape, device=self.device
+        )
+
+    # ------------------------------------------------------------------ seeding
+
+    def _set_seed(self, seed: int | None):
+        if seed is None:
+            seed = int(torch.empty((), dtype=torch.int64).random_().item())
+        self._generator.manual_seed(int(seed))
+        return seed
+
+    # ------------------------------------------------------------------ reset
+
+    def _flat(self, tensor: torch.Tensor, trailing: int) -> torch.Tensor:
+        return tensor.reshape(self._num_envs, *tensor.shape[tensor.dim() - trailing :])
+
+    def _draw_goals(self, count: int, avoid: torch.Tensor) -> torch.Tensor:
+        sampler = lattice.random_growth_goals if self.goal_sampler == "growth" else lattice.uniform_shape_goals
+        return sampler(self.num_modules, count, generator=self._generator, avoid=avoid.cpu()).to(self.device)
+
+    def _draw_starts(self, count: int) -> torch.Tensor:
+        if self.start == "random":
+            return lattice.random_configurations(self.num_modules, count, generator=self._generator).to(self.device)
+        return self.start_positions.to(self.device).expand(count, -1, -1).clone()
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        n = self.num_modules
+        reset = None
+        given_positions = given_goals = None
+        if tensordict is not None:
+            reset = tensordict.get("_reset", None)
+            if "positions" in tensordict.keys():
+                given_positions = lattice.validate_configurations(
+                    tensordict.get("positions"), n, "positions", batch_shape=self.batch_size
+                ).to(self.device)
+            if "desired_goal" in tensordict.keys():
+                given_goals = lattice.validate_configurations(
+                    tensordict.get("desired_goal"), n, "desired_goal",
+                    require_module0_at_origin=False, batch_shape=self.batch_size,
+                ).to(self.device)
+        if reset is None:
+            idx = torch.arange(self._num_envs, device=self.device)
+        else:
+            idx = reset.reshape(self._num_envs, -1).any(-1).nonzero().squeeze(-1)
+        count = idx.numel()
+        if count:
+            if given_positions is not None:
+                starts = given_positions.expand(*self.batch_size, n, 3).reshape(-1, n, 3)[idx]
+            else:
+                starts = self._draw_starts(count)
+            if given_goals is not None:
+                goals = given_goals.expand(*self.batch_size, n, 3).reshape(-1, n, 3)[idx]
+                trivial = lattice.matches_goal(starts, goals)
+                if trivial.any():
+                    raise ValueError(
+                        f"desired_goal already matches the start configuration for environments "
+                        f"{idx[trivial].tolist()[:8]}"
+                    )
+                self._episodes_on_goal[idx] = 0
+            else:
+                goals = self._goals[idx]
+                stale = (self._episodes_on_goal[idx] >= self.episodes_per_goal) | lattice.matches_goal(starts, goals)
+                if stale.any():
+                    goals[stale] = self._draw_goals(int(stale.sum()), starts[stale])
+                    self._episodes_on_goal[idx[stale]] = 0
+            self._episodes_on_goal[idx] += 1
+            self._positions[idx] = starts
+            self._goals[idx] = goals
+            self._distance[idx] = lattice.assignment_distance(starts, goals)
+            self._steps[idx] = 0
+            self._mask[idx] = lattice.valid_action_mask(starts)
+        false = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
+        return self._observation(done=false, terminated=false.clone(), truncated=false.clone())
+
+    def _observation(self, **extra) -> TensorDict:
+        shape, n = self.batch_size, self.num_modules
+        positions = self._positions.reshape(*shape, n, 3)
+        return TensorDict(
+            {
+                "positions": positions.clone(),
+                "achieved_goal": positions.clone(),
+                "desired_goal": self._goals.reshape(*shape, n, 3).clone(),
+                "action_mask": self._mask.reshape(*shape, self.num_actions).clone(),
+                **extra,
+            },
+            batch_size=shape,
+            device=self.device,
+        )
+
+    # ------------------------------------------------------------------ step
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action").reshape(self._num_envs).long()
+        out_of_range = (action < 0) | (action >= self.num_actions)
+        if out_of_range.any():
+            bad = out_of_range.nonzero().squeeze(-1)[:8]
+            raise ValueError(
+                f"actions out of range [0, {self.num_actions}) at environments {bad.tolist()}: "
+                f"{action[bad].tolist()}"
+            )
+        allowed = self._mask.gather(1, action[:, None]).squeeze(1)
+        if not allowed.all():
+            if self.invalid_action == "raise":
+                bad = (~allowed).nonzero().squeeze(-1)[:8]
+                raise ValueError(
+                    f"invalid actions (forbidden by the action mask) at environments {bad.tolist()}: "
+                    f"actions {action[bad].tolist()}"
+                )
+            # The no-mask ablation: a forbidden move does nothing and earns the no-op reward.
+            action = torch.where(allowed, action, lattice.noop_action(self.num_modules))
+        previous = self._positions
+        positions = lattice.apply_actions(previous, action)
+        success = lattice.matches_goal(positions, self._goals)
+        distance = lattice.assignment_distance(positions, self._goals)
+        unchanged = action == lattice.noop_action(self.num_modules)
+        reward = torch.where(
+            success,
+            torch.as_tensor(self.success_reward, dtype=distance.dtype, device=self.device),
+            torch.where(
+                unchanged,
+                torch.as_tensor(self.noop_reward, dtype=distance.dtype, device=self.device),
+                (self._distance - distance) / self.distance_scale,
+            ),
+        )
+        self._positions = positions
+        self._distance = distance
+        self._steps += 1
+        self._mask = lattice.valid_action_mask(positions)
+        truncated = (self._steps >= self.max_steps) & ~success
+        shape = (*self.batch_size, 1)
+        terminated = success.reshape(shape)
+        truncated = truncated.reshape(shape)
+        return self._observation(
+            reward=reward.to(torch.float32).reshape(shape),
+            done=terminated | truncated,
+            terminated=terminated,
+            truncated=truncated,
+        )
+
+    # ------------------------------------------------------------------ HER support
+
+    def compute_reward(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """Recompute ``(reward, terminated)`` of stored transitions under their ``desired_goal``.
+
+        Reads ``achieved_goal``, ``("next", "achieved_goal")`` and ``desired_goal`` from a
+        tensordict of any batch shape; uses this environment's reward constants. This is the
+        ``reward_fn`` for :class:`msrs_torchrl.HindsightRelabel`.
+        """
+        return self.reward_function()(tensordict)
+
+    def reward_function(self):
+        """A picklable ``reward_fn(td) -> (reward, terminated)`` with this env's constants."""
+        return GoalReward(self.distance_scale, self.success_reward, self.noop_reward)
+
+
+class GoalReward:
+    """Picklable callable form of :func:`goal_reward` for replay-buffer transforms."""
+
+    def __init__(self, distance_scale: float = 40.0, success_reward: float = 10.0, noop_reward: float = -1.0):
+        self.distance_scale = distance_scale
+        self.success_reward = success_reward
+        self.noop_reward = noop_reward
+
+    def __call__(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        return goal_reward(
+            tensordict.get("achieved_goal"),
+            tensordict.get(("next", "achieved_goal")),
+            tensordict.get("desired_goal"),
+            distance_scale=self.distance_scale,
+            success_reward=self.success_reward,
+            noop_reward=self.noop_reward,
+        )
