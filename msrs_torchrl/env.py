@@ -173,6 +173,16 @@ class MSRSEnv(EnvBase):
             done=flag, terminated=flag.clone(), truncated=flag.clone(), shape=shape, device=self.device
         )
 
+    def _assert_tensordict_shape(self, tensordict: TensorDictBase) -> None:
+        # TorchRL raises a bare RuntimeError here; a mismatched batch is bad input, so make it
+        # a ValueError (still a RuntimeError for callers that catch TorchRL's) naming the shapes.
+        if tensordict.batch_size != self.batch_size:
+            raise _BatchSizeError(
+                f"expected a tensordict with this environment's batch_size {tuple(self.batch_size)}, got "
+                f"batch size {tuple(tensordict.batch_size)}: positions, desired_goal and action must be "
+                f"shaped (*batch_size, ...)"
+            )
+
     # ------------------------------------------------------------------ seeding
 
     def _set_seed(self, seed: int | None):
@@ -323,6 +333,10 @@ class MSRSEnv(EnvBase):
     def reward_function(self):
         """A picklable ``reward_fn(td) -> (reward, terminated)`` with this env's constants."""
         return GoalReward(self.distance_scale, self.success_reward, self.noop_reward)
+
+
+class _BatchSizeError(ValueError, RuntimeError):
+    """A tensordict whose batch size is not the environment's."""
 
 
 class GoalReward:

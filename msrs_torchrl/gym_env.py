@@ -72,7 +72,9 @@ class MSRSGymEnv(gym.Env):
     def step(self, action):
         if self._td is None:
             raise RuntimeError("call reset() before step()")
-        if np.ndim(action) != 0 or not self.action_space.contains(int(action)):
+        # Reject non-integers (1.5, "3", True) rather than truncating them with int().
+        integral = np.ndim(action) == 0 and np.issubdtype(np.asarray(action).dtype, np.integer)
+        if not integral or not self.action_space.contains(int(action)):
             raise ValueError(f"action must be an integer in [0, {self.action_space.n}), got {action!r}")
         self._td["action"] = torch.tensor([int(action)])
         out = self._env.step(self._td)["next"]

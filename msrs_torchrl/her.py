@@ -366,8 +366,7 @@ class HindsightRelabel(Transform):
         if what is not None and values.numel() != idx.numel() * math.prod(row_shape):
             raise ValueError(
                 f"reward_fn returned a {what} of shape {tuple(values.shape)} for {idx.numel()} "
-                f"relabelled transitions; expected ({idx.numel()}, {', '.join(map(str, row_shape))}) "
-                f"or ({idx.numel()},) to match {key!r}"
+                f"relabelled transitions; expected {(idx.numel(), *row_shape)} to match {key!r}"
             )
         values = values.reshape(idx.shape[0], *row_shape).to(old.dtype)
         new = old.clone()

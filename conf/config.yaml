@@ -1,0 +1,73 @@
+# Training configuration for goal-conditioned discrete SAC + HER on the pivoting-cube lattice.
+# Typed by msrs_torchrl.config.TrainConfig: unknown keys and wrong types fail at start.
+# Presets of the paper (Liu et al. 2025, Table 1 and the published code) live in conf/modules/.
+defaults:
+  - train_schema          # the structured schema (registered by msrs_torchrl.config)
+  - _self_                # the values below, then the preset on top of them
+  - modules: "4"          # preset: 4 and 6 (the paper), 8 (ours), 3 (small, for tests)
+
+seed: 0                   # seeds torch, the environments' generator and the replay buffer
+device: cpu               # cpu, cuda or cuda:i; nothing requires a GPU
+threads: 0                # torch intra-op threads (0: torch's default)
+epochs: 500               # training epochs (the paper: 500 for 4 modules, 1200 for 6)
+gradient_steps_per_epoch: 40   # gradient steps after each epoch's collection (published code: 40)
+resume: null              # a run directory to continue from its checkpoints/last.pt
+
+env:
+  num_modules: 4          # modules in the satellite
+  max_steps: 16           # steps per episode (16 for 4 modules, 25 for 6)
+  goal_sampler: growth    # growth: the paper's random growth; uniform: uniform over all shapes
+  start: line             # line: the paper's straight line along y; random: random configurations
+  episodes_per_goal: 10   # a new goal every this many episodes per environment (10 / 15)
+  distance_scale: 40.0    # shaped reward = (D(s,g) - D(s',g)) / distance_scale
+  success_reward: 10.0    # reward for reaching the goal
+  noop_reward: -1.0       # reward of the no-op (and of an ignored invalid action without the mask)
+
+collector:
+  episodes_per_epoch: 200 # "batch number": parallel environments; frames per epoch = this x max_steps
+  init_random_frames: 0   # uniformly random (valid) actions before the policy takes over
+
+network:
+  hidden_sizes: [256, 256, 256]  # hidden layers of the actor and of each Q network
+  layer_norm: true        # LayerNorm after each hidden linear layer (published code)
+  inputs: absolute        # absolute: positions and goal cells; relative: adds goal-relative features
+
+loss:
+  gamma: 0.98             # discount
+  tau: 0.005              # soft target update rate
+  target_entropy_weight: 0.1  # target entropy = weight x log(number of actions)
+  init_log_alpha: -2.0    # initial log of the entropy temperature (-2.0 / -1.0)
+  actor_update_every: 2   # actor and alpha are updated every this many gradient steps
+  target_update_every: 3  # target networks soft-updated every this many actor updates (3 / 5)
+
+optim:
+  actor_lr: 9.0e-4        # Adam learning rate of the actor
+  critic_lr: 9.0e-4       # Adam learning rate of the twin Q networks
+  alpha_lr: 3.0e-4        # Adam learning rate of log alpha
+  max_grad_norm: 0.0      # gradient-norm clipping (0: none)
+
+buffer:
+  size: 20000000          # replay capacity in transitions (capped at the run's total frames)
+  batch_size: 512         # transitions per gradient step (512 / 256)
+  slice_len: 16           # transitions per sampled trajectory slice (HER sees goals within a slice)
+
+her:
+  enabled: true           # hindsight experience replay
+  ratio: 0.8              # fraction of sampled transitions relabelled (0.8 = 4 per original)
+  strategy: future        # future, final or episode
+
+mask:
+  enabled: true           # invalid-action masking; false: invalid actions do nothing and cost -1
+  in_loss: true           # also mask inside the loss (false: only while collecting, as published)
+
+logger:
+  backend: csv            # csv, tensorboard or none
+  exp_name: msrs_sac      # experiment name in the logs
+  progress: true          # progress bar with the success rate
+
+checkpoint:
+  every: 50               # epochs between checkpoints (one is always written at the end)
+  save_buffer: false      # also save the replay buffer (large) so a resume keeps it
+
+eval:
+  goals: 200              # fresh goals for the greedy and sampled evaluation at the end of training

@@ -1,0 +1,16 @@
+# @package _global_
+# 3 modules: a small, fast preset for smoke tests and the learning test.
+epochs: 60                # training epochs
+env:
+  num_modules: 3          # modules
+  max_steps: 10           # steps per episode
+  episodes_per_goal: 5    # a new goal every 5 episodes
+collector:
+  episodes_per_epoch: 64  # episodes per epoch
+buffer:
+  size: 200000            # transitions
+  batch_size: 256         # batch size
+  slice_len: 16           # transitions per slice
+loss:
+  init_log_alpha: -2.0    # initial log alpha
+  target_update_every: 3  # target update every 3 actor updates

@@ -1,0 +1,16 @@
+# @package _global_
+# 8 modules: our extension, scaled from the 6-module preset.
+epochs: 1500              # training epochs
+env:
+  num_modules: 8          # modules
+  max_steps: 36           # steps per episode
+  episodes_per_goal: 15   # a new goal every 15 episodes
+collector:
+  episodes_per_epoch: 500 # episodes per epoch
+buffer:
+  size: 1000000           # 1e6 transitions
+  batch_size: 256         # batch size
+  slice_len: 32           # transitions per slice
+loss:
+  init_log_alpha: -1.0    # initial log alpha
+  target_update_every: 5  # target update every 5 actor updates
