@@ -21,28 +21,40 @@ from msrs_torchrl.planner import shortest_path
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--modules", type=int, nargs="+", default=[4, 6, 8], help="numbers of modules")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--modules", type=int, nargs="+", default=[4, 6, 8], help="numbers of modules"
+    )
     parser.add_argument("--goals", type=int, default=100, help="random-growth goals per n")
     parser.add_argument("--seed", type=int, default=0, help="seed of the goal generator")
-    parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads during each search (the planner's default 1; 0: torch's setting)",
+    )
     args = parser.parse_args(argv)
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
+    num_threads = args.threads if args.threads > 0 else None
 
     header = f"{'n':>3} {'goals':>6} {'mean s':>9} {'median s':>9} {'max s':>9} {'mean len':>9} {'max len':>8}"
-    print(f"exact planner, line -> random-growth goals, seed {args.seed}, torch threads {torch.get_num_threads()}")
+    print(
+        f"exact planner, line -> random-growth goals, seed {args.seed}, torch threads {args.threads or torch.get_num_threads()}"
+    )
     print(header)
     print("-" * len(header))
     for n in args.modules:
         start = lattice.line_configuration(n)
         generator = torch.Generator().manual_seed(args.seed)
         goals = lattice.random_growth_goals(n, args.goals, generator=generator, avoid=start)
-        shortest_path(start, goals[0])  # warm-up (encoder tables, first-call overheads)
+        shortest_path(
+            start, goals[0], num_threads=num_threads
+        )  # warm-up (encoder tables, first-call overheads)
         times, lengths = [], []
         for goal in goals:
             t0 = time.perf_counter()
-            plan = shortest_path(start, goal)
+            plan = shortest_path(start, goal, num_threads=num_threads)
             times.append(time.perf_counter() - t0)
             lengths.append(len(plan))
         print(

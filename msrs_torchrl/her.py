@@ -163,12 +163,19 @@ class HindsightRelabel(Transform):
             ``reward_key`` or ``traj_key`` is missing from the batch.
 
     Examples:
+        >>> from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
         >>> from msrs_torchrl.bit_flipping import BitFlippingEnv
-        >>> rb = make_her_replay_buffer(
-        ...     capacity=100_000, batch_size=256, slice_len=16, reward_fn=BitFlippingEnv.reward_fn
+        >>> rb = TensorDictReplayBuffer(
+        ...     storage=LazyTensorStorage(100_000),
+        ...     sampler=SliceSampler(
+        ...         slice_len=10, traj_key=("collector", "traj_ids"), strict_length=False,
+        ...         truncated_key=None,  # keep the recomputed termination (see the module doc)
+        ...     ),
+        ...     batch_size=320,
         ... )
-        >>> # or on any TensorDictReplayBuffer with a SliceSampler(truncated_key=None):
-        >>> rb.append_transform(HindsightRelabel(BitFlippingEnv.reward_fn))  # doctest: +SKIP
+        >>> _ = rb.append_transform(HindsightRelabel(BitFlippingEnv.reward_fn, her_ratio=0.8))
+        >>> # the same buffer in one call:
+        >>> rb = make_her_replay_buffer(100_000, 320, 10, BitFlippingEnv.reward_fn)
     """
 
     def __init__(
@@ -230,6 +237,8 @@ class HindsightRelabel(Transform):
                 f"{tuple(next_ag.shape[1:])} but {self.desired_goal_key!r} has {tuple(goal.shape[1:])}"
             )
         old_reward = self._require(flat, self.reward_key, "reward_key")
+        if self.traj_key is not None:
+            self._require(flat, self.traj_key, "traj_key")
 
         device = next_ag.device
         relabel = torch.rand(n, generator=self.generator, device=device) < self.her_ratio
@@ -318,7 +327,7 @@ class HindsightRelabel(Transform):
         start = arange % row_len == 0
         brk = torch.zeros(n - 1, dtype=torch.bool, device=device)  # brk[i]: row i+1 starts anew
         if self.traj_key is not None:
-            traj = _rows(self._require(flat, self.traj_key, "traj_key"), n)
+            traj = _rows(flat.get(self.traj_key), n)
             brk |= (traj[1:] != traj[:-1]).any(-1)
         done = flat.get(self.done_key, None)
         if done is not None:
@@ -416,7 +425,9 @@ def make_her_replay_buffer(
         step_key: a step counter stored with the data (e.g. ``"step_count"``). When given, the
             sampler is ``SliceSampler(fragmented=True, step_key=step_key)``, which joins the
             pieces of a trajectory stored in different collector batches, and slices can span a
-            whole episode. Default ``None``: plain ``SliceSampler`` over storage runs.
+            whole episode. The ``(trajectory id, step)`` pairs must then be unique in the
+            buffer: a new collector that restarts its ids at 0 while old data is stored makes
+            sampling fail. Default ``None``: plain ``SliceSampler`` over storage runs.
         generator: seeds the buffer's sampling (``rb.set_rng``) and, through a seed drawn from
             it, the transform's own generator.
         relabel_kwargs: further keyword arguments of :class:`HindsightRelabel` (key names).
@@ -430,18 +441,13 @@ def make_her_replay_buffer(
     if generator is not None:
         seed = int(torch.randint(0, 2**62, (), generator=generator, device=generator.device))
         transform_gen = torch.Generator(device=generator.device).manual_seed(seed)
-    transform = HindsightRelabel(
-        reward_fn,
-        her_ratio=her_ratio,
-        strategy=strategy,
-        traj_key=traj_key,
-        generator=transform_gen,
-        **({} if step_key is None else {"step_key": step_key}),
-        **(relabel_kwargs or {}),
-    )
+    transform_kwargs: dict[str, Any] = {"traj_key": traj_key, "generator": transform_gen}
     sampler_kwargs: dict[str, Any] = {}
     if step_key is not None:
+        transform_kwargs["step_key"] = step_key
         sampler_kwargs = {"fragmented": True, "step_key": step_key}
+    transform_kwargs.update(relabel_kwargs or {})
+    transform = HindsightRelabel(reward_fn, her_ratio=her_ratio, strategy=strategy, **transform_kwargs)
     sampler = SliceSampler(
         slice_len=slice_len,
         traj_key=traj_key,

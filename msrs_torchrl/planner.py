@@ -34,6 +34,7 @@ Public API: :func:`shortest_path`, :func:`shortest_path_length`,
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 from dataclasses import dataclass, field
@@ -58,6 +59,30 @@ _CHUNK = 1024
 
 class PathNotFoundError(RuntimeError):
     """No sequence of moves reaches the goal (within ``max_depth``, when one is given)."""
+
+
+@contextlib.contextmanager
+def _torch_threads(num_threads: int | None):
+    """Run with ``torch.set_num_threads(num_threads)`` (None: leave torch's setting), restored after.
+
+    The search works on chunks of about a thousand states, where intra-op threading gains
+    little and, on a loaded machine, costs a lot (10x slower with 2 threads on 2 busy cores),
+    so the planner defaults to one thread.
+    """
+    if num_threads is None:
+        yield
+        return
+    if isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1:
+        raise ValueError(f"num_threads must be None or an int >= 1, got {num_threads!r}")
+    previous = torch.get_num_threads()
+    if previous == num_threads:
+        yield
+        return
+    torch.set_num_threads(num_threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 # --------------------------------------------------------------------------- state keys
@@ -223,14 +248,18 @@ def _root(positions: torch.Tensor, encoder: _Encoder) -> _Level:
 def _check_start(start) -> torch.Tensor:
     tensor = torch.as_tensor(start) if not isinstance(start, torch.Tensor) else start
     if tensor.dim() != 2 or tensor.shape[-1] != 3 or tensor.shape[0] < 1:
-        raise ValueError(f"start must be one configuration of shape (n, 3), got shape {tuple(tensor.shape)}")
+        raise ValueError(
+            f"start must be one configuration of shape (n, 3), got shape {tuple(tensor.shape)}"
+        )
     return lattice.validate_configurations(tensor, tensor.shape[0], "start").cpu()
 
 
 def _check_goal(goal, n: int, name: str = "goal") -> torch.Tensor:
     goal = lattice.validate_configurations(goal, n, name, require_module0_at_origin=False).cpu()
     if goal.dim() != 2:
-        raise ValueError(f"{name} must be one configuration of shape ({n}, 3), got shape {tuple(goal.shape)}")
+        raise ValueError(
+            f"{name} must be one configuration of shape ({n}, 3), got shape {tuple(goal.shape)}"
+        )
     # Origin first: the goal set doubles as the goal's canonical state.
     order = (goal.abs().sum(-1) != 0).long().argsort(stable=True)
     return goal[order]
@@ -262,7 +291,9 @@ def _replay(start: torch.Tensor, keys: list[torch.Tensor], encoder: _Encoder) ->
     return actions
 
 
-def shortest_path(start, goal, max_depth: int | None = None) -> list[int]:
+def shortest_path(
+    start, goal, max_depth: int | None = None, num_threads: int | None = 1
+) -> list[int]:
     """A shortest list of global actions (``i * 48 + k``, for ``start``'s module order) that
     takes the labelled ``start (n, 3)`` (module 0 at the origin) to a configuration whose
     cell set in module 0's frame equals ``goal``'s (n cells containing the origin).
@@ -270,7 +301,13 @@ def shortest_path(start, goal, max_depth: int | None = None) -> list[int]:
     Exact (bidirectional BFS over canonical states). Returns ``[]`` when ``start`` already
     matches. Raises ``ValueError`` for an invalid start, goal or ``max_depth`` and
     :class:`PathNotFoundError` when no plan of at most ``max_depth`` moves exists.
+    ``num_threads``: torch threads during the search (None: torch's current setting).
     """
+    with _torch_threads(num_threads):
+        return _shortest_path(start, goal, max_depth)
+
+
+def _shortest_path(start, goal, max_depth) -> list[int]:
     start = _check_start(start)
     n = start.shape[0]
     goal = _check_goal(goal, n)
@@ -296,6 +333,7 @@ def shortest_path(start, goal, max_depth: int | None = None) -> list[int]:
                 f"none matches"
             )
         side.append(level)
+        side[-2].positions = side[-2].positions[:0]  # only the frontier is expanded again
         # No common state existed before, so the shortest plan has at least depth + 1
         # moves; a meeting state now gives exactly depth + 1.
         meet = _lookup(level.keys, other[-1].keys)
@@ -311,13 +349,16 @@ def shortest_path(start, goal, max_depth: int | None = None) -> list[int]:
             keys = [forward[d].keys[r] for d, r in enumerate(f_rows)]
             keys += [backward[d].keys[r] for d, r in reversed(list(enumerate(b_rows)))][1:]
             actions = _replay(start, keys, encoder)
-            assert len(actions) == depth + 1
+            if len(actions) != depth + 1:  # pragma: no cover - internal consistency check
+                raise RuntimeError("internal error: plan length differs from the search depth")
             return actions
 
 
-def shortest_path_length(start, goal, max_depth: int | None = None) -> int:
+def shortest_path_length(
+    start, goal, max_depth: int | None = None, num_threads: int | None = 1
+) -> int:
     """Number of moves of a shortest plan (``len(shortest_path(start, goal, max_depth))``)."""
-    return len(shortest_path(start, goal, max_depth))
+    return len(shortest_path(start, goal, max_depth, num_threads))
 
 
 # --------------------------------------------------------------------------- full BFS
@@ -352,7 +393,9 @@ class BFSResult:
 
     def distances(self, goals) -> torch.Tensor:
         """Moves from the start to each goal ``(G, n, 3)`` or ``(n, 3)``; -1 if not reached."""
-        goals = lattice.validate_configurations(goals, self.n, "goals", require_module0_at_origin=False).cpu()
+        goals = lattice.validate_configurations(
+            goals, self.n, "goals", require_module0_at_origin=False
+        ).cpu()
         single = goals.dim() == 2
         goals = goals.reshape(-1, self.n, 3)
         order = (goals.abs().sum(-1) != 0).long().argsort(dim=1, stable=True)
@@ -369,21 +412,34 @@ class BFSResult:
 
 
 def bfs_distances_from(
-    start, max_depth: int | None = None, keep_configurations: bool = False, stop_when=None
+    start,
+    max_depth: int | None = None,
+    keep_configurations: bool = False,
+    stop_when=None,
+    num_threads: int | None = 1,
 ) -> BFSResult:
     """Breadth-first search from the labelled ``start (n, 3)`` over canonical states.
 
     Stops when the reachable set is exhausted, after depth ``max_depth``, or when
-    ``stop_when(result_so_far)`` returns True (checked after each level). Returns a
+    ``stop_when(result_so_far)`` returns True (checked before each expansion). Returns a
     :class:`BFSResult` (states per depth, farthest depth, number of reachable cell sets).
+    ``keep_configurations``: also return one configuration per state (module 0 at the
+    origin) per depth.
     """
+    with _torch_threads(num_threads):
+        return _bfs(start, max_depth, keep_configurations, stop_when)
+
+
+def _bfs(start, max_depth, keep_configurations, stop_when) -> BFSResult:
     start = _check_start(start)
     n = start.shape[0]
     max_depth = _check_max_depth(max_depth)
     encoder = _encoder(n)
     levels = [_root(start, encoder)]
-    result = BFSResult(n, [1], False, [levels[0].keys], [levels[0].positions] if keep_configurations else None)
-    while max_depth is None or len(levels) - 1 < max_depth:
+    result = BFSResult(
+        n, [1], False, [levels[0].keys], [levels[0].positions] if keep_configurations else None
+    )
+    while max_depth is None or result.max_distance < max_depth:
         if stop_when is not None and stop_when(result):
             break
         level = _expand(levels, encoder)
@@ -399,7 +455,9 @@ def bfs_distances_from(
     return result
 
 
-def shortest_path_lengths(start, goals, max_depth: int | None = None) -> torch.Tensor:
+def shortest_path_lengths(
+    start, goals, max_depth: int | None = None, num_threads: int | None = 1
+) -> torch.Tensor:
     """Shortest plan lengths from ``start (n, 3)`` to each of ``goals (G, n, 3)``, int64 ``(G,)``.
 
     One forward BFS from ``start``, stopped as soon as every goal is found (cheap when
@@ -408,7 +466,9 @@ def shortest_path_lengths(start, goals, max_depth: int | None = None) -> torch.T
     """
     start = _check_start(start)
     n = start.shape[0]
-    goals = lattice.validate_configurations(goals, n, "goals", require_module0_at_origin=False).cpu()
+    goals = lattice.validate_configurations(
+        goals, n, "goals", require_module0_at_origin=False
+    ).cpu()
     if goals.dim() != 3:
         raise ValueError(f"goals must have shape (G, {n}, 3), got {tuple(goals.shape)}")
     order = (goals.abs().sum(-1) != 0).long().argsort(dim=1, stable=True)
@@ -421,7 +481,7 @@ def shortest_path_lengths(start, goals, max_depth: int | None = None) -> torch.T
         found = torch.where((found < 0) & (_lookup(keys, result.level_keys[-1]) >= 0), d, found)
         return bool((found >= 0).all())
 
-    result = bfs_distances_from(start, max_depth=max_depth, stop_when=done)
+    result = bfs_distances_from(start, max_depth=max_depth, stop_when=done, num_threads=num_threads)
     if not (found >= 0).all():
         done(result)  # the last level was not checked when the search ended on its own
     return found

@@ -414,7 +414,7 @@ BAD_CONFIGS = [
     ([[0, 0, 0], [0, 1, 0], [0, 2, 0]], r"shape \(\*batch, 4, 3\)"),
     ([[0, 0, 0], [0, 1, 0], [0, 2, 0], [0, 3, 0], [0, 4, 0]], r"shape \(\*batch, 4, 3\)"),
     ([[0, 0], [0, 1], [0, 2], [0, 3]], r"shape \(\*batch, 4, 3\)"),
-    ([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 2.0, 0.0], [0.0, 2.5, 0.0]], "non-integer"),
+    ([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 2.0, 0.0], [0.5, 3.0, 0.0]], "non-integer"),
     ([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, float("nan"), 0.0], [0.0, 3.0, 0.0]], "NaN"),
     ([[1, 0, 0], [1, 1, 0], [1, 2, 0], [1, 3, 0]], "module 0 must be at the origin"),
 ]
@@ -425,13 +425,13 @@ def test_bad_positions_in_reset(config, message):
     env = MSRSEnv(4, batch_size=(2,), seed=0)
     value = torch.tensor(config)
     td = TensorDict({"positions": value.expand(2, *value.shape).clone()}, batch_size=[2])
-    with pytest.raises(ValueError, match=f"positions.*{message}|{message}.*positions"):
+    with pytest.raises(ValueError, match=f"positions.*{message}"):
         env.reset(td)
 
 
 @pytest.mark.parametrize("config, message", BAD_CONFIGS)
 def test_bad_start_positions(config, message):
-    with pytest.raises(ValueError, match=f"start_positions.*{message}|{message}"):
+    with pytest.raises(ValueError, match=f"start_positions.*{message}"):
         MSRSEnv(4, start="given", start_positions=config)
     with pytest.raises(ValueError, match=message):
         MSRSEnv(4, start="given", start_positions=np.asarray(config))
@@ -447,7 +447,7 @@ def test_bad_goals_in_reset():
     assert torch.equal(td["desired_goal"][0], SQUARE4[[1, 0, 2, 3]])
     for config, message in BAD_CONFIGS[:-1]:
         value = torch.tensor(config)
-        with pytest.raises(ValueError, match=f"desired_goal.*{message}|{message}"):
+        with pytest.raises(ValueError, match=f"desired_goal.*{message}"):
             env.reset(TensorDict({"desired_goal": value.expand(2, *value.shape).clone()}, [2]))
     # a goal equal to the start, passed explicitly (relabelled or not)
     with pytest.raises(ValueError, match="desired_goal already matches the start"):

@@ -20,7 +20,7 @@ PY_FACES = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (0, 0, -1), (0, -1, 0), (-1, 0, 0)]
 
 
 def _add(*vectors):
-    return tuple(sum(c) for c in zip(*vectors))
+    return tuple(sum(c) for c in zip(*vectors, strict=True))
 
 
 def _neg(v):
@@ -227,7 +227,7 @@ def test_assignment_distance_matches_scipy(n):
     scattered_g = torch.randint(-4, 5, (24, n, 3), generator=gen)
     for p, g in ((positions, goals), (scattered_p, scattered_g)):
         got = lattice.assignment_distance(p, g, dtype=torch.float64)
-        want = torch.tensor([scipy_distance(a, b) for a, b in zip(p.tolist(), g.tolist())], dtype=torch.float64)
+        want = torch.tensor([scipy_distance(a, b) for a, b in zip(p.tolist(), g.tolist(), strict=True)], dtype=torch.float64)
         torch.testing.assert_close(got, want, rtol=0, atol=1e-9)
         torch.testing.assert_close(lattice.assignment_distance(p, g).double(), want, rtol=0, atol=1e-4)
 
@@ -245,7 +245,7 @@ def test_assignment_distance_large_n(n):
     goals[::2] = same[::2]
     got = lattice.assignment_distance(positions, goals, dtype=torch.float64)
     want = torch.tensor(
-        [scipy_distance(a, b) for a, b in zip(positions.tolist(), goals.tolist())], dtype=torch.float64
+        [scipy_distance(a, b) for a, b in zip(positions.tolist(), goals.tolist(), strict=True)], dtype=torch.float64
     )
     torch.testing.assert_close(got, want, rtol=0, atol=1e-9)
     matched = lattice.matches_goal(positions, goals)
@@ -362,7 +362,7 @@ def test_mask_equals_brute_force(positions):
                 assert bool(moves[b, i, k]) == ok, (config, i, k)
     # Displacements follow the table and the re-centring rule.
     rows, actions, nxt = _successors(positions)
-    for r, a, q in zip(rows.tolist(), actions.tolist(), nxt.tolist()):
+    for r, a, q in zip(rows.tolist(), actions.tolist(), nxt.tolist(), strict=True):
         if a == lattice.noop_action(n):
             continue
         i, k = divmod(a, 48)
@@ -372,18 +372,30 @@ def test_mask_equals_brute_force(positions):
         assert [list(_add(c, _neg(origin))) for c in cells] == q
 
 
-@settings(max_examples=60, deadline=None, derandomize=True)
-@given(
-    st.integers(2, 7).flatmap(
-        lambda n: st.lists(
-            st.tuples(*[st.integers(-2, 2)] * 3), min_size=n - 1, max_size=n - 1, unique=True
-        ).filter(lambda cells: (0, 0, 0) not in cells)
-    )
-)
-def test_connectivity_and_cuts_on_arbitrary_cell_sets(others):
-    cells = [(0, 0, 0)] + others
+@st.composite
+def cell_sets(draw):
+    """Arbitrary distinct cells around the origin (module 0), often disconnected, and
+    dense enough (radius 1: up to 12 of 27 cells) to exercise every swept-volume rule."""
+    radius = draw(st.sampled_from([1, 2]))
+    n = draw(st.integers(2, 12 if radius == 1 else 8))
+    cell = st.tuples(*[st.integers(-radius, radius)] * 3).filter(lambda c: c != (0, 0, 0))
+    return [(0, 0, 0)] + draw(st.lists(cell, min_size=n - 1, max_size=n - 1, unique=True))
+
+
+@settings(max_examples=150, deadline=None, derandomize=True)
+@given(cell_sets())
+def test_rules_on_arbitrary_cell_sets(cells):
     positions = torch.tensor(cells)
-    assert bool(lattice.is_connected(positions)) == py_connected(cells)
-    if py_connected(cells):
+    connected = py_connected(cells)
+    assert bool(lattice.is_connected(positions)) == connected
+    # Types A and B do not need a connected configuration.
+    moves = lattice.valid_move_mask(positions)
+    for i, m in enumerate(cells):
+        others = set(cells[:i] + cells[i + 1 :])
+        for k in range(48):
+            _, occupied, free = py_move(k)
+            ok = all(_add(m, o) in others for o in occupied) and not any(_add(m, f) in others for f in free)
+            assert bool(moves[i, k]) == ok, (cells, i, k)
+    if connected:
         assert lattice.cut_modules(positions).tolist() == py_cut(cells)
         assert lattice.valid_action_mask(positions).tolist() == py_mask(cells)
