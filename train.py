@@ -38,6 +38,7 @@ from msrs_torchrl.training import (
     make_optimizers,
     policy_state,
     save_checkpoint,
+    tag_rows,
     training_stats,
     _atomic_save,
 )
@@ -127,7 +128,7 @@ def main(cfg: DictConfig) -> dict:
     bar = tqdm.tqdm(total=cfg.epochs, initial=counters.epoch, disable=not cfg.logger.progress, desc="epochs")
     for data in collector:
         collect_time = timer()
-        buffer.extend(data.reshape(-1))
+        buffer.extend(tag_rows(data, counters.epoch).reshape(-1))
         counters.frames += data.numel()
         metrics = training_stats(data)
 

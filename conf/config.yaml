@@ -49,7 +49,7 @@ optim:
 buffer:
   size: 20000000          # replay capacity in transitions (capped at the run's total frames)
   batch_size: 512         # transitions per gradient step (512 / 256)
-  slice_len: 16           # transitions per sampled trajectory slice (HER sees goals within a slice)
+  slice_len: 16           # steps per sampled slice of one row (HER goals come from within the slice)
 
 her:
   enabled: true           # hindsight experience replay

@@ -167,6 +167,8 @@ def validate_config(cfg: DictConfig | TrainConfig) -> None:
     check(c.buffer.size >= 1, "buffer.size", "must be >= 1")
     check(c.buffer.batch_size >= 1, "buffer.batch_size", "must be >= 1")
     check(c.buffer.slice_len >= 1, "buffer.slice_len", "must be >= 1")
+    check(c.buffer.slice_len <= c.env.max_steps, "buffer.slice_len",
+          f"must be <= env.max_steps={c.env.max_steps} (slices are cut from one episode's row)")
     check(c.buffer.batch_size % c.buffer.slice_len == 0, "buffer.batch_size",
           f"must be a multiple of buffer.slice_len={c.buffer.slice_len}")
     check(0 <= c.her.ratio <= 1, "her.ratio", "must be in [0, 1]")

@@ -15,12 +15,13 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
 from torchrl.envs import ActionMask, Compose, RewardSum, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import DiscreteSACLoss, SoftUpdate
 
 from msrs_torchrl.env import MSRSEnv
-from msrs_torchrl.her import make_her_replay_buffer
+from msrs_torchrl.her import HindsightRelabel
 from msrs_torchrl.models import make_actor, make_qvalue
 
 __all__ = [
@@ -97,18 +98,47 @@ def make_loss(cfg: DictConfig, loss_actor, qvalue, num_actions: int):
     return loss, updater
 
 
-def make_buffer(cfg: DictConfig, reward_fn, total_frames: int, seed: int):
-    """Slices of trajectories, relabelled by ``HindsightRelabel`` (ratio 0 without HER)."""
+ROW_KEY = "row_id"
+
+
+def make_buffer(cfg: DictConfig, reward_fn, total_frames: int, seed: int) -> TensorDictReplayBuffer:
+    """Slices of collector rows, relabelled by :class:`HindsightRelabel` (ratio 0 without HER).
+
+    The collector resets every environment at the start of each epoch, so each stored row
+    (one environment's ``max_steps`` steps of one epoch, tagged with ``row_id``) begins an
+    episode. The sampler cuts fixed-length slices out of rows, so every batch holds exactly
+    ``batch_size`` transitions; the transform keeps each relabelled goal inside its own
+    episode (trajectory ids and done flags) and at or after the sampled step.
+    """
     capacity = int(min(cfg.buffer.size, max(total_frames, cfg.buffer.batch_size)))
-    return make_her_replay_buffer(
-        capacity=capacity,
-        batch_size=cfg.buffer.batch_size,
-        slice_len=cfg.buffer.slice_len,
-        reward_fn=reward_fn,
+    relabel = HindsightRelabel(
+        reward_fn,
         her_ratio=cfg.her.ratio if cfg.her.enabled else 0.0,
         strategy=cfg.her.strategy,
+        traj_key=("collector", "traj_ids"),
+        generator=torch.Generator().manual_seed(seed + 3),
+    )
+    sampler = SliceSampler(
+        slice_len=cfg.buffer.slice_len,
+        traj_key=ROW_KEY,
+        strict_length=True,
+        truncated_key=None,  # keep the environment's own done / truncated flags (see her.py)
+        cache_values=True,
+    )
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(capacity),
+        sampler=sampler,
+        batch_size=cfg.buffer.batch_size,
+        transform=relabel,
         generator=torch.Generator().manual_seed(seed + 2),
     )
+
+
+def tag_rows(data, epoch: int):
+    """Give every row of a ``[B, T]`` collector batch an id unique over the run."""
+    rows = torch.arange(data.shape[0], dtype=torch.int64) + epoch * data.shape[0]
+    data.set(ROW_KEY, rows[:, None].expand(data.shape).clone())
+    return data
 
 
 def make_optimizers(cfg: DictConfig, loss: DiscreteSACLoss) -> dict[str, torch.optim.Optimizer]:
@@ -128,6 +158,9 @@ def make_collector(cfg: DictConfig, env, policy, epochs: int, device: str = "cpu
         total_frames=frames_per_batch * epochs,
         init_random_frames=random_frames or None,
         exploration_type=ExplorationType.RANDOM,
+        # Every epoch starts fresh episodes (as the published code does), so a stored row
+        # never continues an episode from an earlier batch.
+        reset_at_each_iter=True,
         policy_device=device,
         env_device="cpu",
         storing_device="cpu",

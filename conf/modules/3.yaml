@@ -10,7 +10,7 @@ collector:
 buffer:
   size: 200000            # transitions
   batch_size: 256         # batch size
-  slice_len: 16           # transitions per slice
+  slice_len: 8            # transitions per slice (32 slices per batch)
 loss:
   init_log_alpha: -2.0    # initial log alpha
   target_update_every: 3  # target update every 3 actor updates

@@ -10,7 +10,7 @@ collector:
 buffer:
   size: 20000000          # 2e7 transitions (capped at the run's total frames)
   batch_size: 512         # batch size
-  slice_len: 16           # one whole episode per slice
+  slice_len: 16           # one whole row (16 steps) per slice
 loss:
   init_log_alpha: -2.0    # initial log alpha
   target_update_every: 3  # target update every 3 actor updates

@@ -10,7 +10,7 @@ collector:
 buffer:
   size: 1000000           # 1e6 transitions
   batch_size: 256         # batch size
-  slice_len: 32           # transitions per slice
+  slice_len: 16           # transitions per slice (16 slices per batch)
 loss:
   init_log_alpha: -1.0    # initial log alpha
   target_update_every: 5  # target update every 5 actor updates
