@@ -29,6 +29,7 @@ from msrs_torchrl.lattice import line_configuration, random_growth_goals
 from msrs_torchrl.training import (
     Counters,
     Timer,
+    _atomic_save,
     load_checkpoint,
     make_buffer,
     make_collector,
@@ -40,7 +41,6 @@ from msrs_torchrl.training import (
     save_checkpoint,
     tag_rows,
     training_stats,
-    _atomic_save,
 )
 
 log = logging.getLogger("train")

@@ -17,7 +17,6 @@ No function loops over environments or modules in Python.
 from __future__ import annotations
 
 import functools
-import itertools
 import math
 
 import torch
@@ -253,7 +252,7 @@ def matches_goal(positions: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
 _DP_MAX_MODULES = 12
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _subset_dp_tables(n: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """Per level l = 1..n, for every l-subset S of goal cells (in a fixed order) and every
     cell j in S: the position of S without j in level l - 1's order, and j."""
@@ -379,7 +378,7 @@ def all_shapes(num_modules: int) -> torch.Tensor:
     """
     keys = cell_keys(torch.zeros(1, 1, 3, dtype=torch.int64)).reshape(1, 1)
     face_keys = cell_keys(FACES) - cell_keys(torch.zeros(3, dtype=torch.int64))
-    for level in range(1, num_modules):
+    for _ in range(1, num_modules):
         neighbours = (keys[:, :, None] + face_keys).reshape(keys.shape[0], -1)  # (M, 6l)
         fresh = ~(neighbours[:, :, None] == keys[:, None, :]).any(-1)
         row, col = fresh.nonzero(as_tuple=True)

@@ -14,7 +14,12 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
-from msrs_torchrl.config import ConfigError, quote_numeric_group_choices, register_configs, validate_config
+from msrs_torchrl.config import (
+    ConfigError,
+    quote_numeric_group_choices,
+    register_configs,
+    validate_config,
+)
 from msrs_torchrl.training import load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -163,3 +168,14 @@ def test_ablation_switches_run(tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     cfg = OmegaConf.create(load_checkpoint(tmp_path / "b" / "checkpoints" / "last.pt")["config"])
     assert cfg.mask.in_loss is False
+
+
+def test_three_modules_learn_to_90_percent_within_three_minutes(tmp_path):
+    """A real learning test: the 3-module preset, 30 epochs, evaluated on 200 fresh goals."""
+    run_dir = tmp_path / "learn"
+    result = run_train("modules=3", "epochs=30", "seed=0", "logger.progress=false", f"hydra.run.dir={run_dir}", timeout=400)
+    assert result.returncode == 0, result.stderr[-3000:]
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["train_wall_time_s"] < 180
+    assert results["eval_success_sampled"] >= 0.9, results
+    assert results["eval_success_greedy"] >= 0.9, results

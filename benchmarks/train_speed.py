@@ -1,0 +1,59 @@
+"""Training throughput of the presets: env steps and gradient steps per second.
+
+    python benchmarks/train_speed.py                    # 4 and 6 modules, 20 epochs each
+    python benchmarks/train_speed.py --modules 4 --epochs 50 --threads 1
+
+Runs ``train.py modules=N epochs=E`` in a temporary directory and reads its CSV log:
+``env_steps_per_s`` is collection (policy + env + collector) only, ``gradient_steps_per_s``
+the update phase (sampling, HER relabelling, loss, optimisers) only; the epoch time covers
+both. The first epoch is left out (start-up).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+
+from msrs_torchrl.config import quote_numeric_group_choices, register_configs
+
+ROOT = Path(__file__).resolve().parents[1]
+register_configs()
+
+
+def read(run_dir: Path, name: str) -> list[float]:
+    path = next(run_dir.glob(f"*/scalars/{name}.csv"))
+    return [float(line.split(",")[1]) for line in path.read_text().splitlines()]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--modules", nargs="+", default=["4", "6"])
+    parser.add_argument("--epochs", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    args = parser.parse_args()
+    print(f"{'preset':>6} {'epochs':>6} {'env steps/s':>12} {'grad steps/s':>13} {'s/epoch':>8} {'preset epochs':>13} {'est. preset time':>17}")
+    for preset in args.modules:
+        with tempfile.TemporaryDirectory() as tmp:
+            run_dir = Path(tmp) / "run"
+            cmd = [sys.executable, str(ROOT / "train.py"), f"modules={preset}", f"epochs={args.epochs}",
+                   f"threads={args.threads}", "eval.goals=0", "logger.progress=false", f"hydra.run.dir={run_dir}"]
+            subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True)
+            env_rate = statistics.median(read(run_dir, "env_steps_per_s")[1:])
+            grad_rate = statistics.median(read(run_dir, "gradient_steps_per_s")[1:])
+            frames = read(run_dir, "frames")
+            frames_per_epoch = frames[0]
+            with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+                cfg = compose(config_name="config", overrides=quote_numeric_group_choices([f"modules={preset}"]))
+            epoch_s = frames_per_epoch / env_rate + cfg.gradient_steps_per_epoch / grad_rate
+            print(f"{preset:>6} {args.epochs:>6} {env_rate:>12,.0f} {grad_rate:>13,.1f} {epoch_s:>8.2f} "
+                  f"{cfg.epochs:>13} {epoch_s * cfg.epochs / 60:>14.1f} min", flush=True)
+
+
+if __name__ == "__main__":
+    main()
