@@ -23,7 +23,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import get_logger
 
-from msrs_torchrl.config import quote_numeric_group_choices, register_configs, validate_config
+from msrs_torchrl.config import TrainConfig, quote_numeric_group_choices, register_configs, validate_config
 from msrs_torchrl.evaluation import run_episodes
 from msrs_torchrl.lattice import line_configuration, random_growth_goals
 from msrs_torchrl.training import (
@@ -47,19 +47,29 @@ log = logging.getLogger("train")
 register_configs()
 
 
+# Settings a resumed run may change; everything else comes from the checkpoint's config.
+RESUME_OVERRIDABLE = ("epochs", "threads", "device", "logger.progress", "resume")
+
+
 def resolve_resume(cfg: DictConfig) -> tuple[DictConfig, Path, dict | None]:
     """The run directory and config: a fresh Hydra run, or the resumed run's own."""
     if cfg.resume is None:
         return cfg, Path(HydraConfig.get().runtime.output_dir), None
+    overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith("hydra.")]
+    refused = [o for o in overrides if o.split("=", 1)[0].lstrip("+~") not in RESUME_OVERRIDABLE]
+    if refused:
+        raise ValueError(
+            f"resume continues a run with the config stored in its checkpoint; only "
+            f"{', '.join(RESUME_OVERRIDABLE)} may be given with it, got: {' '.join(refused)}"
+        )
     run_dir = Path(str(cfg.resume)).expanduser()
     state = load_checkpoint(run_dir / "checkpoints" / "last.pt")
     if "counters" not in state:
         raise ValueError(f"{run_dir}/checkpoints/last.pt is a policy file, not a training checkpoint")
-    resumed = OmegaConf.merge(OmegaConf.structured(type(OmegaConf.to_object(cfg))), state["config"])
-    # Only the number of epochs may change on resume (to extend a run).
-    if any(o.startswith("epochs=") for o in HydraConfig.get().overrides.task):
-        resumed.epochs = cfg.epochs
-    resumed.resume = str(run_dir)
+    resumed = OmegaConf.merge(OmegaConf.structured(TrainConfig), state["config"])
+    for override in overrides:
+        key = override.split("=", 1)[0].lstrip("+~")
+        OmegaConf.update(resumed, key, OmegaConf.select(cfg, key))
     validate_config(resumed)
     return resumed, run_dir, state
 
@@ -91,7 +101,7 @@ def main(cfg: DictConfig) -> dict:
     network = policy.module[0].module
 
     # Loss
-    loss, target_updater = make_loss(cfg, loss_actor, qvalue, base_env.num_actions)
+    loss, target_updater = make_loss(cfg, loss_actor, qvalue, base_env.num_actions, device)
 
     # Buffer
     frames_per_epoch = cfg.collector.episodes_per_epoch * cfg.env.max_steps

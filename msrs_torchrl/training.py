@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -81,7 +81,7 @@ def make_models(cfg: DictConfig, action_spec, device: str = "cpu"):
     return policy.to(device), loss_actor.to(device), qvalue.to(device)
 
 
-def make_loss(cfg: DictConfig, loss_actor, qvalue, num_actions: int):
+def make_loss(cfg: DictConfig, loss_actor, qvalue, num_actions: int, device: str = "cpu"):
     loss = DiscreteSACLoss(
         actor_network=loss_actor,
         qvalue_network=qvalue,
@@ -94,6 +94,7 @@ def make_loss(cfg: DictConfig, loss_actor, qvalue, num_actions: int):
         delay_qvalue=True,
     )
     loss.make_value_estimator(gamma=cfg.loss.gamma)
+    loss = loss.to(device)  # log alpha and the target copies too, before SoftUpdate links them
     updater = SoftUpdate(loss, tau=cfg.loss.tau)
     return loss, updater
 
@@ -175,7 +176,6 @@ class Counters:
     gradient_steps: int = 0
     actor_updates: int = 0
     wall_time: float = 0.0
-    history: dict = field(default_factory=dict)
 
 
 def _atomic_save(obj, path: Path) -> None:

@@ -139,6 +139,12 @@ def test_smoke_run_then_resume(tmp_path):
     assert results["epochs"] == 2 and 0.0 <= results["eval_success_greedy"] <= 1.0
     assert (run_dir / "policy.pt").exists()
 
+    before = (run_dir / "checkpoints" / "last.pt").read_bytes()
+    refused = run_train("resume=" + str(run_dir), "optim.actor_lr=0.1", f"hydra.run.dir={tmp_path}/refused")
+    assert refused.returncode != 0
+    assert "optim.actor_lr=0.1" in refused.stderr + refused.stdout
+    assert (run_dir / "checkpoints" / "last.pt").read_bytes() == before
+
     resumed = run_train("resume=" + str(run_dir), "epochs=4", f"hydra.run.dir={tmp_path}/second")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     after = load_checkpoint(run_dir / "checkpoints" / "last.pt")

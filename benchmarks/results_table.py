@@ -1,0 +1,54 @@
+"""The README's results table, from training run directories and their evaluations.
+
+    python benchmarks/results_table.py RUN_DIR:EVAL_DIR [RUN_DIR:EVAL_DIR ...]
+
+``RUN_DIR`` is a train.py run directory (its ``results.json`` and CSV log give the training
+wall time, env steps and gradient steps); ``EVAL_DIR`` holds the ``evaluation.json`` that
+``python evaluate.py checkpoint=RUN_DIR/policy.pt out_dir=EVAL_DIR`` wrote. Prints one
+Markdown row per run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+PAPER = {4: "95.05%", 6: "73.1%"}
+
+
+def row(run_dir: Path, eval_dir: Path) -> str:
+    results = json.loads((run_dir / "results.json").read_text())
+    evaluation = json.loads((eval_dir / "evaluation.json").read_text())
+    cfg = evaluation["checkpoint"]["config"]
+    n = cfg["env"]["num_modules"]
+    changes = [k for k in ("network.inputs",) if cfg["network"]["inputs"] != "absolute"]
+    setting = "paper" if not changes else ", ".join(f"{k}={cfg['network']['inputs']}" for k in changes)
+
+    def rate(mode: str) -> str:
+        s = evaluation["summary"][mode]["success_rate"]
+        return f"{100 * s['mean']:.2f} ± {100 * s['std']:.2f}%"
+
+    opt = evaluation["summary"]["greedy"]["optimality"]
+    opt_s = evaluation["summary"]["sampled"]["optimality"]
+    return (
+        f"| {n} | {setting} | {cfg['seed']} | {rate('sampled')} | {rate('greedy')} | "
+        f"{opt_s['mean_moves']:.2f} / {opt['mean_moves']:.2f} vs {opt['mean_optimal']:.2f} | "
+        f"{results['train_wall_time_s'] / 60:.1f} min | {results['frames'] / 1e6:.2f} M | "
+        f"{results['gradient_steps']:,} | {PAPER.get(n, '–')} |"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("pairs", nargs="+", help="RUN_DIR:EVAL_DIR")
+    args = parser.parse_args()
+    print("| modules | setting | seed | success, sampled | success, greedy | mean moves sampled / greedy vs optimal | training wall time | env steps | gradient steps | paper (sampled) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for pair in args.pairs:
+        run_dir, eval_dir = pair.split(":")
+        print(row(Path(run_dir), Path(eval_dir)))
+
+
+if __name__ == "__main__":
+    main()
