@@ -182,11 +182,12 @@ def plot_training_curves(
             plt.Line2D([], [], marker="o", color="grey", linestyle="", markersize=7, markeredgecolor="black"),
         ]
         names += ["final eval, greedy", "final eval, sampled"]
-    fig.legend(handles, names, loc="lower center", ncol=min(len(names), 4), frameon=False,
-               bbox_to_anchor=(0.5, 0.0))
+    ncol = min(len(names), 6)
+    fig.legend(handles, names, loc="lower center", ncol=ncol, frameon=False, bbox_to_anchor=(0.5, 0.0))
     if title:
         fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0.07 if rows == 1 else 0.04, 1, 1))
+    legend_rows = -(-len(names) // ncol)  # leave room below the panels for every legend row
+    fig.tight_layout(rect=(0, (0.07 if rows == 1 else 0.04) * legend_rows, 1, 1))
     return _save(fig, out_path)
 
 
