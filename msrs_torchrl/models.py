@@ -6,7 +6,6 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.modules import MaskedCategorical, ProbabilisticActor
-from torchrl.modules.distributions import OneHotCategorical  # noqa: F401  (kept for users)
 
 __all__ = ["GoalConditionedMLP", "goal_features", "make_actor", "make_qvalue", "NEG_INF"]
 
