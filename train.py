@@ -23,7 +23,12 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import get_logger
 
-from msrs_torchrl.config import TrainConfig, quote_numeric_group_choices, register_configs, validate_config
+from msrs_torchrl.config import (
+    TrainConfig,
+    quote_numeric_group_choices,
+    register_configs,
+    validate_config,
+)
 from msrs_torchrl.evaluation import run_episodes
 from msrs_torchrl.lattice import line_configuration, random_growth_goals
 from msrs_torchrl.training import (
