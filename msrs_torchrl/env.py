@@ -79,7 +79,10 @@ class MSRSEnv(EnvBase):
 
     The environment is stateful: it keeps each environment's configuration, goal and
     step count, so ``step`` reads only ``action`` from its input. ``reset(td)`` with
-    ``positions`` and/or ``desired_goal`` in ``td`` starts from / plans to those.
+    ``positions`` and/or ``desired_goal`` in ``td`` starts from / plans to those (for the
+    environments flagged by ``"_reset"`` when it is present). A tensordict carried over from
+    a step therefore restarts from where it is: for fresh draws pass ``None`` or one holding
+    only ``"_reset"`` (as TorchRL's collectors and ``step_and_maybe_reset`` do).
     """
 
     batch_locked = True
