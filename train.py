@@ -34,7 +34,7 @@ from msrs_torchrl.lattice import line_configuration, random_growth_goals
 from msrs_torchrl.training import (
     Counters,
     Timer,
-    _atomic_save,
+    atomic_save,
     load_checkpoint,
     make_buffer,
     make_collector,
@@ -210,7 +210,7 @@ def main(cfg: DictConfig) -> dict:
             results[f"eval_success_{mode}"] = outcome.success_rate
             if logger is not None:
                 logger.log_scalar(f"eval_success_{mode}", outcome.success_rate, step=counters.epoch)
-    _atomic_save(policy_state(cfg, network), run_dir / "policy.pt")
+    atomic_save(policy_state(cfg, network), run_dir / "policy.pt")
     (run_dir / "results.json").write_text(json.dumps(results, indent=2))
     log.info("results: %s", json.dumps(results))
     return results

@@ -34,6 +34,9 @@ __all__ = [
     "Counters",
     "save_checkpoint",
     "load_checkpoint",
+    "atomic_save",
+    "policy_state",
+    "tag_rows",
     "CHECKPOINT_FORMAT",
 ]
 
@@ -178,7 +181,7 @@ class Counters:
     wall_time: float = 0.0
 
 
-def _atomic_save(obj, path: Path) -> None:
+def atomic_save(obj, path: Path) -> None:
     """Write ``obj`` next to ``path`` and rename it into place: no torn file on a crash."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -209,7 +212,6 @@ def save_checkpoint(
     optimizers: dict,
     counters: Counters,
     env_generator: torch.Generator,
-    buffer_generator: torch.Generator | None = None,
 ) -> None:
     state = policy_state(cfg, network)
     state.update(
@@ -219,10 +221,9 @@ def save_checkpoint(
         rng={
             "torch": torch.get_rng_state(),
             "env": env_generator.get_state(),
-            "buffer": buffer_generator.get_state() if buffer_generator is not None else None,
         },
     )
-    _atomic_save(state, Path(path))
+    atomic_save(state, Path(path))
 
 
 class CheckpointError(ValueError):
