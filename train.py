@@ -92,7 +92,13 @@ def main(cfg: DictConfig) -> dict:
     # Logger
     logger = None
     if cfg.logger.backend != "none":
-        logger = get_logger(cfg.logger.backend, logger_name=str(run_dir), experiment_name=cfg.logger.exp_name)
+        try:
+            logger = get_logger(cfg.logger.backend, logger_name=str(run_dir), experiment_name=cfg.logger.exp_name)
+        except ImportError as err:
+            raise ValueError(
+                f"logger.backend={cfg.logger.backend} needs its package ({err}); "
+                "install it with: pip install -e '.[tensorboard]'"
+            ) from err
 
     # Seed
     torch.manual_seed(cfg.seed)
