@@ -120,6 +120,7 @@ TINY = [
     "checkpoint.every=1",
     "eval.goals=8",
     "logger.progress=false",
+    "threads=1",  # small networks: one thread is as fast, and immune to a busy second core
 ]
 
 
@@ -179,7 +180,9 @@ def test_ablation_switches_run(tmp_path):
 def test_three_modules_learn_to_90_percent_within_three_minutes(tmp_path):
     """A real learning test: the 3-module preset, 30 epochs, evaluated on 200 fresh goals."""
     run_dir = tmp_path / "learn"
-    result = run_train("modules=3", "epochs=30", "seed=0", "logger.progress=false", f"hydra.run.dir={run_dir}", timeout=400)
+    result = run_train(
+        "modules=3", "epochs=30", "seed=0", "threads=1", "logger.progress=false", f"hydra.run.dir={run_dir}", timeout=400
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     results = json.loads((run_dir / "results.json").read_text())
     assert results["train_wall_time_s"] < 180
