@@ -11,7 +11,7 @@ from torchrl.envs import EnvBase
 
 from msrs_torchrl import lattice
 
-__all__ = ["MSRSEnv", "goal_reward", "GOAL_SAMPLERS", "START_MODES"]
+__all__ = ["MSRSEnv", "GoalReward", "goal_reward", "shaped_reward", "GOAL_SAMPLERS", "START_MODES"]
 
 GOAL_SAMPLERS = ("growth", "uniform")
 START_MODES = ("line", "random", "given")
@@ -43,12 +43,31 @@ def goal_reward(
     progress = lattice.assignment_distance(achieved_goal, desired_goal) - lattice.assignment_distance(
         next_achieved_goal, desired_goal
     )
+    reward = shaped_reward(success, unchanged, progress, distance_scale, success_reward, noop_reward)
+    return reward.unsqueeze(-1), success.unsqueeze(-1)
+
+
+def shaped_reward(
+    success: torch.Tensor,
+    unchanged: torch.Tensor,
+    progress: torch.Tensor,
+    distance_scale: float,
+    success_reward: float,
+    noop_reward: float,
+) -> torch.Tensor:
+    """The spec's reward from its three ingredients, float32 ``(*batch,)``: ``success_reward``
+    on success, else ``noop_reward`` if nothing moved, else ``progress / distance_scale``
+    with ``progress = D(s, g) - D(s', g)``. Shared by the env step and :func:`goal_reward`."""
     reward = torch.where(
         success,
-        torch.as_tensor(success_reward, dtype=progress.dtype),
-        torch.where(unchanged, torch.as_tensor(noop_reward, dtype=progress.dtype), progress / distance_scale),
+        torch.as_tensor(success_reward, dtype=progress.dtype, device=progress.device),
+        torch.where(
+            unchanged,
+            torch.as_tensor(noop_reward, dtype=progress.dtype, device=progress.device),
+            progress / distance_scale,
+        ),
     )
-    return reward.to(torch.float32).unsqueeze(-1), success.unsqueeze(-1)
+    return reward.to(torch.float32)
 
 
 class MSRSEnv(EnvBase):
@@ -298,14 +317,9 @@ class MSRSEnv(EnvBase):
         success = lattice.matches_goal(positions, self._goals)
         distance = lattice.assignment_distance(positions, self._goals)
         unchanged = action == lattice.noop_action(self.num_modules)
-        reward = torch.where(
-            success,
-            torch.as_tensor(self.success_reward, dtype=distance.dtype, device=self.device),
-            torch.where(
-                unchanged,
-                torch.as_tensor(self.noop_reward, dtype=distance.dtype, device=self.device),
-                (self._distance - distance) / self.distance_scale,
-            ),
+        # D(s, g) is cached from the previous step, so a step computes one distance.
+        reward = shaped_reward(
+            success, unchanged, self._distance - distance, self.distance_scale, self.success_reward, self.noop_reward
         )
         self._positions = positions
         self._distance = distance
@@ -316,7 +330,7 @@ class MSRSEnv(EnvBase):
         terminated = success.reshape(shape)
         truncated = truncated.reshape(shape)
         return self._observation(
-            reward=reward.to(torch.float32).reshape(shape),
+            reward=reward.reshape(shape),
             done=terminated | truncated,
             terminated=terminated,
             truncated=truncated,

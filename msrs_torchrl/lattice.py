@@ -89,8 +89,6 @@ def _build_move_tables():
         torch.tensor(offsets, dtype=torch.int64),
         weights,
         required_occupied,
-        occupied,
-        free,
     )
 
 
@@ -99,8 +97,6 @@ def _build_move_tables():
     _SWEPT_OFFSETS,
     _SWEPT_WEIGHTS,
     _REQUIRED_OCCUPIED,
-    MOVE_OCCUPIED_CELLS,
-    MOVE_FREE_CELLS,
 ) = _build_move_tables()
 
 

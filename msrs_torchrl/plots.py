@@ -471,7 +471,7 @@ def plot_evaluation_summary(result: dict, out_path="evaluation.png") -> Path:
             fractions = counts / max(len(extra), 1)
             ax.bar(bins + (k - (len(all_extra) - 1) / 2) * width, fractions, width=width,
                    color=colors.get(mode), label=mode)
-        ax.set_xticks(bins)
+        ax.set_xticks(bins[:: -(-len(bins) // 12)])  # at most 12 labels, so they never overlap
         ax.set_xlabel("policy moves - optimal moves (successes)")
         ax.set_ylabel("fraction of successes")
         ax.set_title("optimality gap against the exact planner")

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from scipy.optimize import linear_sum_assignment
+from reference import scipy_distance
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import Categorical
@@ -21,12 +21,6 @@ LINE4 = lattice.line_configuration(4)
 SQUARE4 = torch.tensor([[0, 0, 0], [1, 0, 0], [0, 0, 1], [1, 0, 1]])  # never one move from the line
 
 
-def scipy_distance(positions, goal) -> float:
-    p = np.asarray(positions, dtype=np.float64)
-    g = np.asarray(goal, dtype=np.float64)
-    cost = np.sqrt(((p[:, None, :] - g[None, :, :]) ** 2).sum(-1))
-    rows, cols = linear_sum_assignment(cost)
-    return float(cost[rows, cols].sum())
 
 
 def valid_moves(positions: torch.Tensor) -> list[int]:

@@ -9,7 +9,7 @@ import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from scipy.optimize import linear_sum_assignment
+from reference import scipy_distance
 
 from msrs_torchrl import lattice
 
@@ -86,12 +86,6 @@ def py_mask(config) -> list[bool]:
     return mask
 
 
-def scipy_distance(positions, goal) -> float:
-    p = np.asarray(positions, dtype=np.float64)
-    g = np.asarray(goal, dtype=np.float64)
-    cost = np.sqrt(((p[:, None, :] - g[None, :, :]) ** 2).sum(-1))
-    rows, cols = linear_sum_assignment(cost)
-    return float(cost[rows, cols].sum())
 
 
 def random_walk(positions: torch.Tensor, steps: int, generator: torch.Generator) -> torch.Tensor:
