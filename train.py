@@ -25,10 +25,12 @@ from torchrl.record.loggers import get_logger
 
 from msrs_torchrl.config import (
     TrainConfig,
+    demo_batch_size,
     quote_numeric_group_choices,
     register_configs,
     validate_config,
 )
+from msrs_torchrl.demonstrations import behaviour_cloning_loss
 from msrs_torchrl.evaluation import run_episodes
 from msrs_torchrl.lattice import line_configuration, random_growth_goals
 from msrs_torchrl.training import (
@@ -38,12 +40,14 @@ from msrs_torchrl.training import (
     load_checkpoint,
     make_buffer,
     make_collector,
+    make_demo_buffer,
     make_env,
     make_loss,
     make_models,
     make_optimizers,
     policy_state,
     save_checkpoint,
+    shared_keys,
     tag_rows,
     training_stats,
 )
@@ -114,9 +118,14 @@ def main(cfg: DictConfig) -> dict:
     # Loss
     loss, target_updater = make_loss(cfg, loss_actor, qvalue, base_env.num_actions, device)
 
-    # Buffer
+    # Buffer (and, with demos.rows > 0, a second one of exact-planner demonstrations)
     frames_per_epoch = cfg.collector.episodes_per_epoch * cfg.env.max_steps
-    buffer = make_buffer(cfg, base_env.reward_function(), frames_per_epoch * cfg.epochs, cfg.seed)
+    demo_batch = demo_batch_size(cfg.buffer.batch_size, cfg.buffer.slice_len, cfg.demos.batch_fraction) if cfg.demos.rows else 0
+    buffer = make_buffer(cfg, base_env.reward_function(), frames_per_epoch * cfg.epochs, cfg.seed,
+                         batch_size=cfg.buffer.batch_size - demo_batch)
+    demo_buffer, demo_stats = make_demo_buffer(cfg, base_env.reward_function(), cfg.seed + 20_000)
+    if demo_buffer is not None:
+        log.info("demonstrations: %s", json.dumps(demo_stats))
 
     # Optimisers
     optimizers = make_optimizers(cfg, loss)
@@ -145,7 +154,7 @@ def main(cfg: DictConfig) -> dict:
     # Loop
     checkpoint_path = run_dir / "checkpoints" / "last.pt"
     timer, run_timer = Timer(), Timer()
-    start_wall = counters.wall_time
+    start_wall = counters.wall_time + demo_stats.get("demo_collection_s", 0.0)  # planner time counts too
     bar = tqdm.tqdm(total=cfg.epochs, initial=counters.epoch, disable=not cfg.logger.progress, desc="epochs")
     for data in collector:
         collect_time = timer()
@@ -155,12 +164,22 @@ def main(cfg: DictConfig) -> dict:
 
         train_start = timer()
         for step in range(cfg.gradient_steps_per_epoch):
-            batch = buffer.sample().to(device)
+            batch = buffer.sample()
+            if demo_buffer is not None:
+                demos = demo_buffer.sample()
+                keys = shared_keys(batch, demos)  # the agent's batches also hold its logits
+                batch, demos = batch.select(*keys), demos.select(*keys)
+                batch = torch.cat([batch, demos]).to(device)
+            else:
+                batch = batch.to(device)
             losses = loss(batch)
             update_actor = step % cfg.loss.actor_update_every == 0
             total = losses["loss_qvalue"]
             if update_actor:
                 total = total + losses["loss_actor"] + losses["loss_alpha"]
+                if cfg.demos.bc_weight:
+                    loss_bc = behaviour_cloning_loss(loss_actor, batch[-demo_batch:])
+                    total = total + cfg.demos.bc_weight * loss_bc
             for opt in optimizers.values():
                 opt.zero_grad(set_to_none=True)
             total.backward()
@@ -183,6 +202,8 @@ def main(cfg: DictConfig) -> dict:
                 **{key: float(losses[key].detach()) for key in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")},
                 gradient_steps_per_s=cfg.gradient_steps_per_epoch / max(train_time, 1e-9),
             )
+            if cfg.demos.bc_weight:
+                metrics["loss_bc"] = float(loss_bc.detach())
         metrics["env_steps_per_s"] = data.numel() / max(collect_time, 1e-9)
         metrics["frames"] = float(counters.frames)
         if logger is not None:
@@ -201,7 +222,7 @@ def main(cfg: DictConfig) -> dict:
 
     # Final check on fresh goals from the line start, sampled and greedy.
     results = {"epochs": counters.epoch, "frames": counters.frames, "gradient_steps": counters.gradient_steps,
-               "train_wall_time_s": counters.wall_time}
+               "train_wall_time_s": counters.wall_time, **demo_stats}
     if cfg.eval.goals:
         n = cfg.env.num_modules
         generator = torch.Generator().manual_seed(cfg.seed + 10_000)

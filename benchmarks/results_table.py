@@ -15,6 +15,28 @@ import json
 from pathlib import Path
 
 PAPER = {4: "95.05%", 6: "73.1%"}
+# Options beyond the paper and their paper values: a run that changes any is labelled by it.
+PAPER_SETTING = {
+    "gradient_steps_per_epoch": 40,
+    "network.inputs": "absolute",
+    "demos.rows": 0,
+    "demos.bc_weight": 0.0,
+}
+
+
+def lookup(cfg: dict, dotted: str):
+    for part in dotted.split("."):
+        cfg = cfg.get(part, {}) if isinstance(cfg, dict) else {}
+    return cfg
+
+
+def setting_of(cfg: dict) -> str:
+    changes = [
+        f"`{key}={lookup(cfg, key)}`"
+        for key, paper in PAPER_SETTING.items()
+        if lookup(cfg, key) not in ({}, paper)  # {}: a key older checkpoints do not hold
+    ]
+    return ", ".join(changes) or "paper"
 
 
 def row(run_dir: Path, eval_dir: Path) -> str:
@@ -22,8 +44,7 @@ def row(run_dir: Path, eval_dir: Path) -> str:
     evaluation = json.loads((eval_dir / "evaluation.json").read_text())
     cfg = evaluation["checkpoint"]["config"]
     n = cfg["env"]["num_modules"]
-    changes = [k for k in ("network.inputs",) if cfg["network"]["inputs"] != "absolute"]
-    setting = "paper" if not changes else ", ".join(f"{k}={cfg['network']['inputs']}" for k in changes)
+    setting = setting_of(cfg)
 
     def rate(mode: str) -> str:
         s = evaluation["summary"][mode]["success_rate"]

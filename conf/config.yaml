@@ -69,5 +69,10 @@ checkpoint:
   every: 50               # epochs between checkpoints (one is always written at the end)
   save_buffer: false      # also save the replay buffer (large) so a resume keeps it
 
+demos:                    # demonstrations from the exact planner (off by default: the paper has none)
+  rows: 0                 # planner-played environments of max_steps steps, kept in their own buffer
+  batch_fraction: 0.25    # share of every batch drawn from the demonstrations (whole slices)
+  bc_weight: 0.0          # weight of a behaviour-cloning term on demonstrated actions in the actor loss
+
 eval:
   goals: 200              # fresh goals for the greedy and sampled evaluation at the end of training

@@ -5,12 +5,18 @@ Public parts, each usable on its own from other TorchRL projects:
 * :class:`MSRSEnv`: the batched pivoting-cube lattice as a TorchRL ``EnvBase``;
   ``gymnasium.make("msrs_torchrl/MSRS-v0")`` for a single Gymnasium environment.
 * :class:`HindsightRelabel`: a HER goal-relabelling transform for TorchRL replay buffers.
-* :func:`shortest_path`: an exact planner, the baseline for trained policies.
+* :func:`shortest_path`: an exact planner, the baseline for trained policies;
+  :class:`PlannerPolicy` plays its plans as a TensorDict policy (demonstrations).
 * :func:`load_policy`: a trained policy as a TensorDict module.
 """
 
 from msrs_torchrl import lattice, planner
 from msrs_torchrl.bit_flipping import BitFlippingEnv
+from msrs_torchrl.demonstrations import (
+    PlannerPolicy,
+    behaviour_cloning_loss,
+    collect_demonstrations,
+)
 from msrs_torchrl.env import GoalReward, MSRSEnv, goal_reward
 from msrs_torchrl.evaluation import (
     EpisodeResults,
@@ -37,6 +43,9 @@ __all__ = [
     "load_pairs_file",
     "replay_states",
     "shortest_path",
+    "PlannerPolicy",
+    "collect_demonstrations",
+    "behaviour_cloning_loss",
     "shortest_path_lengths",
     "PathNotFoundError",
     "lattice",

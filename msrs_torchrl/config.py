@@ -14,7 +14,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["TrainConfig", "register_configs", "validate_config", "ConfigError", "quote_numeric_group_choices"]
+__all__ = ["TrainConfig", "register_configs", "validate_config", "ConfigError", "quote_numeric_group_choices", "demo_batch_size"]
 
 
 class ConfigError(ValueError):
@@ -98,6 +98,13 @@ class CheckpointConfig:
 
 
 @dataclass
+class DemosConfig:
+    rows: int = 0
+    batch_fraction: float = 0.25
+    bc_weight: float = 0.0
+
+
+@dataclass
 class EvalConfig:
     goals: int = 200
 
@@ -120,6 +127,7 @@ class TrainConfig:
     mask: MaskConfig = field(default_factory=MaskConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    demos: DemosConfig = field(default_factory=DemosConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
 
 
@@ -172,11 +180,26 @@ def validate_config(cfg: DictConfig | TrainConfig) -> None:
     check(c.buffer.batch_size % c.buffer.slice_len == 0, "buffer.batch_size",
           f"must be a multiple of buffer.slice_len={c.buffer.slice_len}")
     check(0 <= c.her.ratio <= 1, "her.ratio", "must be in [0, 1]")
+    check(c.demos.rows >= 0, "demos.rows", "must be >= 0 (0: no demonstrations)")
+    check(c.demos.bc_weight >= 0, "demos.bc_weight", "must be >= 0")
+    check(c.demos.bc_weight == 0 or c.demos.rows > 0, "demos.bc_weight",
+          "behaviour cloning needs demonstrations: set demos.rows > 0")
+    if c.demos.rows > 0:
+        check(0 < c.demos.batch_fraction < 1, "demos.batch_fraction", "must be in (0, 1)")
+        demo_batch = demo_batch_size(c.buffer.batch_size, c.buffer.slice_len, c.demos.batch_fraction)
+        check(0 < demo_batch < c.buffer.batch_size, "demos.batch_fraction",
+              f"must leave at least one slice of buffer.slice_len={c.buffer.slice_len} transitions for "
+              f"the demonstrations and one for the agent's own data in buffer.batch_size={c.buffer.batch_size}")
     check(c.checkpoint.every >= 1, "checkpoint.every", "must be >= 1")
     check(c.eval.goals >= 0, "eval.goals", "must be >= 0")
     check(c.device == "cpu" or str(c.device).startswith(("cuda", "mps")), "device", "must be cpu, cuda[:i] or mps")
     for key, choices in _CHOICES.items():
         check(OmegaConf.select(c, key) in choices, key, f"must be one of {choices}")
+
+
+def demo_batch_size(batch_size: int, slice_len: int, fraction: float) -> int:
+    """Transitions of each batch drawn from the demonstrations: whole slices, rounded."""
+    return int(round(fraction * batch_size / slice_len)) * slice_len
 
 
 _NUMERIC_GROUP_CHOICE = re.compile(r"^(?P<prefix>\+{0,2}|~)(?P<group>modules)=(?P<choices>\d+(?:,\d+)*)$")

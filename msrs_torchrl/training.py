@@ -20,6 +20,8 @@ from torchrl.envs import ActionMask, Compose, RewardSum, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import DiscreteSACLoss, SoftUpdate
 
+from msrs_torchrl.config import demo_batch_size
+from msrs_torchrl.demonstrations import collect_demonstrations
 from msrs_torchrl.env import MSRSEnv
 from msrs_torchrl.her import HindsightRelabel
 from msrs_torchrl.models import make_actor, make_qvalue
@@ -29,6 +31,7 @@ __all__ = [
     "make_models",
     "make_loss",
     "make_buffer",
+    "make_demo_buffer",
     "make_optimizers",
     "make_collector",
     "Counters",
@@ -37,6 +40,7 @@ __all__ = [
     "atomic_save",
     "policy_state",
     "tag_rows",
+    "shared_keys",
     "CHECKPOINT_FORMAT",
 ]
 
@@ -105,7 +109,9 @@ def make_loss(cfg: DictConfig, loss_actor, qvalue, num_actions: int, device: str
 ROW_KEY = "row_id"
 
 
-def make_buffer(cfg: DictConfig, reward_fn, total_frames: int, seed: int) -> TensorDictReplayBuffer:
+def make_buffer(
+    cfg: DictConfig, reward_fn, total_frames: int, seed: int, batch_size: int | None = None
+) -> TensorDictReplayBuffer:
     """Slices of collector rows, relabelled by :class:`HindsightRelabel` (ratio 0 without HER).
 
     The collector resets every environment at the start of each epoch, so each stored row
@@ -114,7 +120,8 @@ def make_buffer(cfg: DictConfig, reward_fn, total_frames: int, seed: int) -> Ten
     ``batch_size`` transitions; the transform keeps each relabelled goal inside its own
     episode (trajectory ids and done flags) and at or after the sampled step.
     """
-    capacity = int(min(cfg.buffer.size, max(total_frames, cfg.buffer.batch_size)))
+    batch_size = cfg.buffer.batch_size if batch_size is None else batch_size
+    capacity = int(min(cfg.buffer.size, max(total_frames, batch_size)))
     relabel = HindsightRelabel(
         reward_fn,
         her_ratio=cfg.her.ratio if cfg.her.enabled else 0.0,
@@ -132,10 +139,51 @@ def make_buffer(cfg: DictConfig, reward_fn, total_frames: int, seed: int) -> Ten
     return TensorDictReplayBuffer(
         storage=LazyTensorStorage(capacity),
         sampler=sampler,
-        batch_size=cfg.buffer.batch_size,
+        batch_size=batch_size,
         transform=relabel,
         generator=torch.Generator().manual_seed(seed + 2),
     )
+
+
+def make_demo_buffer(cfg: DictConfig, reward_fn, seed: int) -> tuple[TensorDictReplayBuffer | None, dict]:
+    """A replay buffer filled with ``demos.rows`` rows of exact-planner play (None when off).
+
+    The demonstrations are collected like the agent's own batches (a new goal for every
+    episode, from the configured start), stored whole (they are never overwritten) and
+    relabelled by the same HER transform. Returns the buffer and collection statistics.
+    """
+    rows = cfg.demos.rows
+    if not rows:
+        return None, {}
+    demo_cfg = cfg.copy()
+    demo_cfg.env.episodes_per_goal = 1  # as many distinct goals as possible
+    env = make_env(demo_cfg, rows, seed=seed)
+    start = time.perf_counter()
+    data = collect_demonstrations(env, cfg.env.max_steps)
+    seconds = time.perf_counter() - start
+    env.close()
+    frames = data.numel()
+    buffer = make_buffer(
+        cfg, reward_fn, frames, seed + 5,
+        batch_size=demo_batch_size(cfg.buffer.batch_size, cfg.buffer.slice_len, cfg.demos.batch_fraction),
+    )
+    buffer.extend(tag_rows(data, 0).reshape(-1))
+    done = data["next", "done"].squeeze(-1)
+    stats = {
+        "demo_frames": frames,
+        "demo_episodes": int(done.sum()),
+        "demo_success_rate": float(data["next", "terminated"].squeeze(-1)[done].float().mean()) if done.any() else 0.0,
+        "demo_collection_s": seconds,
+    }
+    return buffer, stats
+
+
+def shared_keys(*tensordicts) -> list:
+    """The leaf keys every tensordict holds (to concatenate batches from two buffers)."""
+    keys = set(tensordicts[0].keys(True, True))
+    for td in tensordicts[1:]:
+        keys &= set(td.keys(True, True))
+    return sorted(keys, key=str)
 
 
 def tag_rows(data, epoch: int):

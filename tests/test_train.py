@@ -177,6 +177,19 @@ def test_ablation_switches_run(tmp_path):
     assert cfg.mask.in_loss is False
 
 
+def test_planner_demonstrations_with_behaviour_cloning_run(tmp_path):
+    run_dir = tmp_path / "demos"
+    result = run_train(*TINY, "epochs=2", "demos.rows=4", "demos.bc_weight=1.0", f"hydra.run.dir={run_dir}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    results = json.loads((run_dir / "results.json").read_text())
+    assert results["demo_frames"] == 4 * 10 and results["demo_success_rate"] == 1.0
+    assert results["train_wall_time_s"] >= results["demo_collection_s"] > 0
+    bc_log = (run_dir / "msrs_sac" / "scalars" / "loss_bc.csv").read_text().splitlines()
+    assert len(bc_log) == 2 and all(float(line.split(",")[1]) > 0 for line in bc_log)
+    cfg = OmegaConf.create(load_checkpoint(run_dir / "policy.pt")["config"])
+    assert cfg.demos.rows == 4 and cfg.demos.bc_weight == 1.0
+
+
 def test_three_modules_learn_to_90_percent_within_three_minutes(tmp_path):
     """A real learning test: the 3-module preset, 30 epochs, evaluated on 200 fresh goals."""
     run_dir = tmp_path / "learn"

@@ -1,0 +1,119 @@
+"""Demonstrations from the exact planner (the paper's proposed future work).
+
+:class:`PlannerPolicy` is a TensorDict policy that plays :func:`msrs_torchrl.shortest_path`'s
+plans in any batched :class:`msrs_torchrl.MSRSEnv`, so TorchRL's ``Collector`` records
+planner episodes in exactly the layout of the agent's own data (observations, masks,
+rewards, done flags, trajectory ids). :func:`collect_demonstrations` does that for one
+batch; :func:`behaviour_cloning_loss` is the cross-entropy of an actor on those actions.
+
+Shortest plans have optimal sub-structure: every segment of a demonstrated episode is a
+shortest path between its end points, so the hindsight goals HER draws from inside a
+demonstrated episode come with (near-)optimal actions too.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+from torchrl.envs.utils import ExplorationType
+
+from msrs_torchrl import lattice
+from msrs_torchrl.planner import shortest_path
+
+__all__ = ["PlannerPolicy", "collect_demonstrations", "behaviour_cloning_loss"]
+
+
+class PlannerPolicy(TensorDictModuleBase):
+    """Writes ``action``: the first move of a shortest plan from ``positions`` to ``desired_goal``.
+
+    A plan is computed once per episode and then followed; the policy replans for an
+    environment whenever its observation leaves the plan (a reset, a new goal, or a move
+    that was not the planned one). Everything but the replanning is vectorised over the
+    batch. At the goal (nothing left to plan) it plays the no-op.
+    """
+
+    def __init__(self, num_modules: int, max_depth: int | None = None):
+        super().__init__()
+        self.num_modules = num_modules
+        self.max_depth = max_depth
+        self.in_keys = ["positions", "desired_goal"]
+        self.out_keys = ["action"]
+        self.plans_made = 0
+        self._batch = None
+
+    def _init_state(self, count: int) -> None:
+        n = self.num_modules
+        self._batch = count
+        self._expected = torch.full((count, n, 3), 10**6, dtype=torch.int64)  # matches nothing
+        self._goal = torch.zeros(count, n, 3, dtype=torch.int64)
+        self._table = torch.zeros(count, 1, dtype=torch.int64)
+        self._length = torch.zeros(count, dtype=torch.int64)
+        self._next = torch.zeros(count, dtype=torch.int64)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        n = self.num_modules
+        positions = tensordict.get("positions")
+        batch_shape = positions.shape[:-2]
+        positions = positions.reshape(-1, n, 3).cpu().long()
+        goals = tensordict.get("desired_goal").reshape(-1, n, 3).cpu().long()
+        count = positions.shape[0]
+        if self._batch != count:
+            self._init_state(count)
+        on_plan = (
+            (positions == self._expected).flatten(1).all(1)
+            & (goals == self._goal).flatten(1).all(1)
+            & (self._next < self._length)
+        )
+        for b in (~on_plan).nonzero().squeeze(-1).tolist():  # only environments that need a plan
+            plan = shortest_path(positions[b], goals[b], max_depth=self.max_depth)
+            self.plans_made += 1
+            if len(plan) > self._table.shape[1]:
+                pad = torch.zeros(count, len(plan) - self._table.shape[1], dtype=torch.int64)
+                self._table = torch.cat([self._table, pad], 1)
+            self._table[b, : len(plan)] = torch.as_tensor(plan, dtype=torch.int64)
+            self._length[b] = len(plan)
+            self._next[b] = 0
+            self._goal[b] = goals[b]
+        has_move = self._next < self._length
+        step = self._table.gather(1, self._next.clamp(max=self._table.shape[1] - 1)[:, None]).squeeze(1)
+        action = torch.where(has_move, step, torch.full_like(step, lattice.noop_action(n)))
+        self._next = self._next + has_move.long()
+        self._expected = lattice.apply_actions(positions, action)
+        device = tensordict.get("positions").device
+        tensordict.set("action", action.reshape(batch_shape).to(device))
+        return tensordict
+
+
+def collect_demonstrations(env, frames_per_env: int, max_depth: int | None = None) -> TensorDictBase:
+    """One ``[num_envs, frames_per_env]`` batch of planner play in ``env`` (TorchRL's
+    ``Collector``, fresh episodes at the start, the same keys as the agent's batches)."""
+    if frames_per_env < 1:
+        raise ValueError(f"frames_per_env must be >= 1, got {frames_per_env}")
+    num_envs = env.batch_size.numel()
+    base = env.base_env if hasattr(env, "base_env") else env  # a TransformedEnv or an MSRSEnv
+    policy = PlannerPolicy(base.num_modules, max_depth)
+    frames = num_envs * frames_per_env
+    collector = Collector(
+        env,
+        policy,
+        frames_per_batch=frames,
+        total_frames=frames,
+        exploration_type=ExplorationType.DETERMINISTIC,
+        reset_at_each_iter=True,
+        env_device="cpu",
+        storing_device="cpu",
+        auto_register_policy_transforms=False,
+    )
+    try:
+        data = next(iter(collector))
+    finally:
+        collector.shutdown()
+    return data
+
+
+def behaviour_cloning_loss(actor, tensordict: TensorDictBase) -> torch.Tensor:
+    """Mean negative log-likelihood of ``tensordict["action"]`` under ``actor``'s distribution."""
+    dist = actor.get_dist(tensordict)
+    return -dist.log_prob(tensordict.get("action")).mean()
