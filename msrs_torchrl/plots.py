@@ -182,7 +182,9 @@ def plot_training_curves(
             plt.Line2D([], [], marker="o", color="grey", linestyle="", markersize=7, markeredgecolor="black"),
         ]
         names += ["final eval, greedy", "final eval, sampled"]
-    ncol = min(len(names), 6)
+    # As many legend columns as fit the figure's width (long labels wrap onto more rows).
+    entry_inches = 0.6 + 0.075 * max(len(name) for name in names)
+    ncol = max(1, min(len(names), 6, int(fig.get_figwidth() // entry_inches)))
     fig.legend(handles, names, loc="lower center", ncol=ncol, frameon=False, bbox_to_anchor=(0.5, 0.0))
     if title:
         fig.suptitle(title)
