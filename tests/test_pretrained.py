@@ -22,6 +22,6 @@ def test_pretrained_policy_on_fresh_goals(modules, greedy, floor):
         policy, start.expand(300, -1, -1), goals, cfg["env"]["max_steps"], greedy=greedy, seed=5
     )
     # Measured over 20 x 100 goals (README): 4 modules 99.85% sampled / 100% greedy,
-    # 6 modules (gradient_steps_per_epoch=80, seed 0) 94.65% sampled / 90.85% greedy; the
+    # 6 modules (gradient_steps_per_epoch=80, seed 2) 95.75% sampled / 92.35% greedy; the
     # floors leave about 3.5 standard deviations for sampling noise on 300 goals.
     assert result.success_rate >= floor
