@@ -47,7 +47,6 @@ from msrs_torchrl.training import (
     make_optimizers,
     policy_state,
     save_checkpoint,
-    shared_keys,
     tag_rows,
     training_stats,
 )
@@ -167,9 +166,8 @@ def main(cfg: DictConfig) -> dict:
             batch = buffer.sample()
             if demo_buffer is not None:
                 demos = demo_buffer.sample()
-                keys = shared_keys(batch, demos)  # the agent's batches also hold its logits
-                batch, demos = batch.select(*keys), demos.select(*keys)
-                batch = torch.cat([batch, demos]).to(device)
+                # The agent's batches also hold its logits; keep the keys both share.
+                batch = torch.cat([batch.select(*demos.keys(True, True)), demos]).to(device)
             else:
                 batch = batch.to(device)
             losses = loss(batch)

@@ -41,11 +41,10 @@ class PlannerPolicy(TensorDictModuleBase):
         self.in_keys = ["positions", "desired_goal"]
         self.out_keys = ["action"]
         self.plans_made = 0
-        self._batch = None
+        self._expected = None  # per environment: the state the plan expects next
 
     def _init_state(self, count: int) -> None:
         n = self.num_modules
-        self._batch = count
         self._expected = torch.full((count, n, 3), 10**6, dtype=torch.int64)  # matches nothing
         self._goal = torch.zeros(count, n, 3, dtype=torch.int64)
         self._table = torch.zeros(count, 1, dtype=torch.int64)
@@ -59,7 +58,7 @@ class PlannerPolicy(TensorDictModuleBase):
         positions = positions.reshape(-1, n, 3).cpu().long()
         goals = tensordict.get("desired_goal").reshape(-1, n, 3).cpu().long()
         count = positions.shape[0]
-        if self._batch != count:
+        if self._expected is None or self._expected.shape[0] != count:
             self._init_state(count)
         on_plan = (
             (positions == self._expected).flatten(1).all(1)
@@ -92,8 +91,7 @@ def collect_demonstrations(env, frames_per_env: int, max_depth: int | None = Non
     if frames_per_env < 1:
         raise ValueError(f"frames_per_env must be >= 1, got {frames_per_env}")
     num_envs = env.batch_size.numel()
-    base = env.base_env if hasattr(env, "base_env") else env  # a TransformedEnv or an MSRSEnv
-    policy = PlannerPolicy(base.num_modules, max_depth)
+    policy = PlannerPolicy(env.num_modules, max_depth)  # a TransformedEnv forwards num_modules
     frames = num_envs * frames_per_env
     collector = Collector(
         env,

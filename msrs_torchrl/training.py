@@ -40,7 +40,6 @@ __all__ = [
     "atomic_save",
     "policy_state",
     "tag_rows",
-    "shared_keys",
     "CHECKPOINT_FORMAT",
 ]
 
@@ -176,14 +175,6 @@ def make_demo_buffer(cfg: DictConfig, reward_fn, seed: int) -> tuple[TensorDictR
         "demo_collection_s": seconds,
     }
     return buffer, stats
-
-
-def shared_keys(*tensordicts) -> list:
-    """The leaf keys every tensordict holds (to concatenate batches from two buffers)."""
-    keys = set(tensordicts[0].keys(True, True))
-    for td in tensordicts[1:]:
-        keys &= set(td.keys(True, True))
-    return sorted(keys, key=str)
 
 
 def tag_rows(data, epoch: int):
