@@ -15,11 +15,11 @@ import time
 
 import torch
 
-from msrs_torchrl import MSRSEnv
+from msrs_torchrl.envs import MSRSEnv, default_max_steps
 
 
 def measure(num_modules: int, batch: int, steps: int, warmup: int = 5) -> tuple[float, float]:
-    env = MSRSEnv(num_modules=num_modules, batch_size=(batch,), max_steps=16 if num_modules <= 4 else 25, seed=0)
+    env = MSRSEnv(num_modules=num_modules, batch_size=(batch,), max_steps=default_max_steps(num_modules), seed=0)
     generator = torch.Generator().manual_seed(0)
     td = env.reset()
 

@@ -1,21 +1,20 @@
-"""What hindsight relabelling costs next to one discrete-SAC gradient step.
+"""What hindsight relabelling costs next to one discrete-SAC gradient step, as training runs them.
 
-    python benchmarks/her_cost.py                       # n = 6, batch 512, 50 repeats
+    python benchmarks/her_cost.py                       # the 6-module preset, 50 repeats
     python benchmarks/her_cost.py --modules 4 --batch 256 --threads 1
 
-Fills a ``make_her_replay_buffer`` from ``MSRSEnv(num_modules=n, batch_size=(64,))`` with a
-``Collector`` whose policy is an untrained masked actor (valid actions, nearly uniform), then
-times, as medians over ``--repeats``:
+Builds the preset's replay buffer, networks, loss and update exactly as ``train(cfg)`` does
+(``msrs_torchrl.training.make_buffer``: strict slices of collector rows, ``HindsightRelabel``),
+fills it from a ``Collector`` whose policy is the untrained masked actor (valid actions,
+nearly uniform), then times, as medians over ``--repeats``:
 
-- ``sample``: one ``rb.sample()`` without relabelling (``her_ratio=0``: slice sampling only);
-- ``sample + HER``: the same with ``her_ratio=0.8``;
+- ``sample``: one ``rb.sample()`` without relabelling (``her.enabled=false``: slice sampling only);
+- ``sample + HER``: the same with the preset's ``her.ratio``;
 - ``HindsightRelabel``: the transform alone on a sampled batch (goal choice, ``reward_fn``,
   write-back);
 - ``reward_fn``: ``MSRSEnv.compute_reward`` alone on the relabelled transitions;
-- ``SAC step``: one gradient step of ``DiscreteSACLoss`` (actor, twin Q and alpha losses,
-  backward, Adam, soft target update) on a sampled batch, with the project's networks: 3 hidden
-  layers of 256 with LayerNorm over the flattened positions and goal (6 n inputs), 48 n + 1
-  actions, a ``MaskedCategorical`` actor with ``neg_inf=-1e9``.
+- ``SAC step``: one gradient step of training's ``SACUpdate`` (actor, twin Q and alpha losses,
+  backward, Adam, delayed actor and target updates) on a sampled batch.
 """
 
 from __future__ import annotations
@@ -25,13 +24,20 @@ import statistics
 import time
 
 import torch
-from torchrl.collectors import Collector
-from torchrl.envs import ActionMask, TransformedEnv
-from torchrl.objectives import DiscreteSACLoss, SoftUpdate
 
-from msrs_torchrl.env import MSRSEnv
-from msrs_torchrl.her import HindsightRelabel, make_her_replay_buffer
-from msrs_torchrl.models import make_actor, make_qvalue
+from msrs_torchrl.checkpoint import Counters
+from msrs_torchrl.config import compose_config
+from msrs_torchrl.training import (
+    HindsightRelabel,
+    SACUpdate,
+    make_buffer,
+    make_collector,
+    make_env,
+    make_loss,
+    make_models,
+    make_optimizers,
+    tag_rows,
+)
 
 
 def median_ms(fn, repeats: int, warmup: int = 3) -> float:
@@ -47,9 +53,8 @@ def median_ms(fn, repeats: int, warmup: int = 3) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--modules", type=int, default=6)
-    parser.add_argument("--batch", type=int, default=512, help="transitions per sample / gradient step")
-    parser.add_argument("--slice-len", type=int, default=16)
+    parser.add_argument("--modules", type=int, default=6, help="a preset of conf/modules/")
+    parser.add_argument("--batch", type=int, default=0, help="transitions per sample / gradient step (0: the preset's)")
     parser.add_argument("--envs", type=int, default=64)
     parser.add_argument("--collector-batches", type=int, default=4, help="collector batches stored")
     parser.add_argument("--repeats", type=int, default=50)
@@ -58,68 +63,52 @@ def main() -> None:
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    torch.manual_seed(args.seed)
-    n = args.modules
-    max_steps = 16 if n <= 4 else 25
+    overrides = [f"modules={args.modules}", f"seed={args.seed}", f"collector.episodes_per_epoch={args.envs}"]
+    cfg = compose_config("config", overrides + ([f"buffer.batch_size={args.batch}"] if args.batch else []))
+    torch.manual_seed(cfg.seed)
+    n = cfg.env.num_modules
 
-    env = TransformedEnv(MSRSEnv(num_modules=n, batch_size=(args.envs,), max_steps=max_steps, seed=args.seed), ActionMask())
+    env = make_env(cfg, args.envs, seed=cfg.seed)
+    reward_fn = env.base_env.reward_function()
+    policy, loss_actor, qvalue = make_models(cfg, env.action_spec)
     num_actions = env.action_spec.space.n
-    actor = make_actor(n, num_actions, env.action_spec)
-    qvalue = make_qvalue(n, num_actions)
-
-    frames = args.envs * max_steps
-    collector = Collector(
-        env, actor, frames_per_batch=frames, total_frames=frames * args.collector_batches,
-        auto_register_policy_transforms=False,
-    )
-    buffers = {
-        ratio: make_her_replay_buffer(
-            frames * args.collector_batches, args.batch, args.slice_len, env.base_env.compute_reward,
-            her_ratio=ratio, generator=torch.Generator().manual_seed(args.seed),
-        )
-        for ratio in (0.0, 0.8)
-    }
-    for data in collector:
-        flat = data.reshape(-1)
-        for rb in buffers.values():
-            rb.extend(flat)
+    frames = args.envs * cfg.env.max_steps * args.collector_batches
+    plain_cfg = cfg.copy()
+    plain_cfg.her.enabled = False
+    plain, her = (make_buffer(c, reward_fn, frames, cfg.seed) for c in (plain_cfg, cfg))
+    collector = make_collector(cfg, env, policy, args.collector_batches)
+    for epoch, data in enumerate(collector):
+        rows = tag_rows(data, epoch).reshape(-1)
+        plain.extend(rows)
+        her.extend(rows)
     collector.shutdown()
 
-    plain, her = buffers[0.0], buffers[0.8]
-    relabel = HindsightRelabel(env.base_env.compute_reward, generator=torch.Generator().manual_seed(args.seed))
+    relabel = HindsightRelabel(reward_fn, her_ratio=cfg.her.ratio, generator=torch.Generator().manual_seed(args.seed))
     batch = plain.sample()
     copies = iter([batch.clone() for _ in range(args.repeats + 5)])
     relabelled = relabel(batch.clone())
     rel = (relabelled["desired_goal"] != batch["desired_goal"]).flatten(1).any(-1)
     sub = relabelled[rel]
 
-    loss = DiscreteSACLoss(
-        actor_network=actor, qvalue_network=qvalue, action_space="categorical",
-        num_actions=num_actions, num_qvalue_nets=2, loss_function="l2",
-    )
-    loss.make_value_estimator(gamma=0.98)
-    updater = SoftUpdate(loss, tau=0.005)
-    optim = torch.optim.Adam(loss.parameters(), lr=3e-4)
+    loss, target_updater = make_loss(cfg, loss_actor, qvalue, num_actions)
+    update = SACUpdate(loss, make_optimizers(cfg, loss), target_updater, Counters(),
+                       cfg.loss.actor_update_every, cfg.loss.target_update_every)
+    steps = iter(range(10**9))
 
     def sac_step():
-        out = loss(her.sample())
-        total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
-        optim.zero_grad()
-        total.backward()
-        optim.step()
-        updater.step()
+        update(her.sample(), next(steps))
 
     rows = [
         ("sample", median_ms(plain.sample, args.repeats)),
         ("sample + HER", median_ms(her.sample, args.repeats)),
         ("HindsightRelabel", median_ms(lambda: relabel(next(copies)), args.repeats)),
-        (f"reward_fn ({int(rel.sum())} rows)", median_ms(lambda: env.base_env.compute_reward(sub), args.repeats)),
+        (f"reward_fn ({int(rel.sum())} rows)", median_ms(lambda: reward_fn(sub), args.repeats)),
         ("SAC step (sample + update)", median_ms(sac_step, args.repeats)),
     ]
     print(
         f"torch {torch.__version__}, {torch.get_num_threads()} threads; n={n}, {num_actions} actions, "
-        f"{len(her)} stored transitions, batch {args.batch} (sampled: {batch.numel()}), "
-        f"slice_len {args.slice_len}, median of {args.repeats}"
+        f"{len(her)} stored transitions, batch {cfg.buffer.batch_size} (sampled: {batch.numel()}), "
+        f"slice_len {cfg.buffer.slice_len}, median of {args.repeats}"
     )
     width = max(len(name) for name, _ in rows)
     print(f"{'':<{width}}  {'ms':>8}  {'x SAC step':>10}")

@@ -1,4 +1,4 @@
-"""Wall time of the exact planner (``msrs_torchrl.planner.shortest_path``).
+"""Wall time of the exact planner (``msrs_torchrl.planning.shortest_path``).
 
 For each number of modules: plan from the paper's line to ``--goals`` random-growth goals
 (seeded, goals equal to the line redrawn) and print per-plan wall time (mean / median /
@@ -17,7 +17,7 @@ import time
 import torch
 
 from msrs_torchrl import lattice
-from msrs_torchrl.planner import shortest_path
+from msrs_torchrl.planning import shortest_path
 
 
 def main(argv=None) -> None:

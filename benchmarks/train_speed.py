@@ -18,12 +18,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-from hydra import compose, initialize_config_dir
-
-from msrs_torchrl.config import quote_numeric_group_choices, register_configs
+from msrs_torchrl.config import compose_config
 
 ROOT = Path(__file__).resolve().parents[1]
-register_configs()
 
 
 def read(run_dir: Path, name: str) -> list[float]:
@@ -48,8 +45,7 @@ def main() -> None:
             grad_rate = statistics.median(read(run_dir, "gradient_steps_per_s")[1:])
             frames = read(run_dir, "frames")
             frames_per_epoch = frames[0]
-            with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-                cfg = compose(config_name="config", overrides=quote_numeric_group_choices([f"modules={preset}"]))
+            cfg = compose_config("config", [f"modules={preset}"])
             epoch_s = frames_per_epoch / env_rate + cfg.gradient_steps_per_epoch / grad_rate
             print(f"{preset:>6} {args.epochs:>6} {env_rate:>12,.0f} {grad_rate:>13,.1f} {epoch_s:>8.2f} "
                   f"{cfg.epochs:>13} {epoch_s * cfg.epochs / 60:>14.1f} min", flush=True)

@@ -1,6 +1,8 @@
 # Training configuration for goal-conditioned discrete SAC + HER on the pivoting-cube lattice.
-# Typed by msrs_torchrl.config.TrainConfig: unknown keys and wrong types fail at start.
-# Presets of the paper (Liu et al. 2025, Table 1 and the published code) live in conf/modules/.
+# Typed by msrs_torchrl.config.TrainConfig (types and ranges; no values): unknown keys and
+# wrong types fail at start. Every value lives here, once: the paper's 4-module setting
+# (Liu et al. 2025, Table 1 and the published code). A preset in conf/modules/ overrides only
+# what differs from these values, so editing a value here changes every preset that keeps it.
 defaults:
   - train_schema          # the structured schema (registered by msrs_torchrl.config)
   - _self_                # the values below, then the preset on top of them
@@ -76,3 +78,8 @@ demos:                    # demonstrations from the exact planner (off by defaul
 
 eval:
   goals: 200              # fresh goals for the greedy and sampled evaluation at the end of training
+
+hydra:
+  run:
+    dir: ${msrs_run_dir:${resume},'outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}'}  # new runs: a new directory; resume=DIR: DIR
+  output_subdir: ${msrs_output_subdir:${resume},'${now:%Y-%m-%d_%H-%M-%S}'}  # a resume keeps the run's .hydra/

@@ -1,8 +1,9 @@
 # Evaluation of a trained policy with the paper's test protocol (evaluate.py).
-# Typed by msrs_torchrl.evaluation.EvaluateConfig: unknown keys and wrong types fail at start.
+# Typed by msrs_torchrl.config.EvaluateConfig (types and ranges; the values are here): unknown keys and
+# wrong types fail at start.
 #   python evaluate.py checkpoint=outputs/.../policy.pt
 defaults:
-  - evaluate_schema       # the structured schema (registered by evaluate.py)
+  - evaluate_schema       # the structured schema (registered by msrs_torchrl.config)
   - _self_                # the values below
 
 checkpoint: ???           # policy.pt or checkpoints/last.pt written by train.py (required)

@@ -1,33 +1,39 @@
 """msrs-torchrl: goal-oriented RL path planning for modular self-reconfigurable satellites.
 
-Public parts, each usable on its own from other TorchRL projects:
+The package, by folder (each part usable on its own from other TorchRL projects):
 
-* :class:`MSRSEnv`: the batched pivoting-cube lattice as a TorchRL ``EnvBase``;
-  ``gymnasium.make("msrs_torchrl/MSRS-v0")`` for a single Gymnasium environment.
-* :class:`HindsightRelabel`: a HER goal-relabelling transform for TorchRL replay buffers.
-* :func:`shortest_path`: an exact planner, the baseline for trained policies;
-  :class:`PlannerPolicy` plays its plans as a TensorDict policy (demonstrations).
-* :func:`load_policy`: a trained policy as a TensorDict module.
+* :mod:`msrs_torchrl.lattice` -- the pivoting cube model, batched: moves, masks, distance, shapes;
+* :mod:`msrs_torchrl.envs` -- :class:`MSRSEnv` (a batched TorchRL ``EnvBase``), the Gymnasium
+  view ``gymnasium.make("msrs_torchrl/MSRS-v0")``, the bit-flipping example;
+* :mod:`msrs_torchrl.networks` -- the goal-conditioned MLP and its actor and Q heads;
+* :mod:`msrs_torchrl.training` -- :class:`HindsightRelabel`, buffers, demonstrations, the SAC
+  update and :func:`train`;
+* :mod:`msrs_torchrl.planning` -- :func:`shortest_path`, the exact planner;
+* :mod:`msrs_torchrl.evaluation` -- rollouts, the paper's test protocol, the report;
+* :mod:`msrs_torchrl.figures` -- training curves, reconfigurations in 3D, evaluation summaries;
+* :mod:`msrs_torchrl.checkpoint` -- the checkpoint format and :func:`load_policy`;
+* :mod:`msrs_torchrl.config` -- the typed Hydra schemas, their checks and the CLI plumbing.
 """
 
-from msrs_torchrl import lattice, planner
-from msrs_torchrl.bit_flipping import BitFlippingEnv
-from msrs_torchrl.demonstrations import (
-    PlannerPolicy,
-    behaviour_cloning_loss,
-    collect_demonstrations,
-)
-from msrs_torchrl.env import GoalReward, MSRSEnv, goal_reward
+from msrs_torchrl import lattice, planning
+from msrs_torchrl.checkpoint import CheckpointError, load_policy
+from msrs_torchrl.envs import BitFlippingEnv, GoalReward, MSRSEnv, goal_reward
 from msrs_torchrl.evaluation import (
     EpisodeResults,
     evaluate_policy,
     load_pairs_file,
-    load_policy,
     replay_states,
     run_episodes,
 )
-from msrs_torchrl.her import HindsightRelabel, make_her_replay_buffer
-from msrs_torchrl.planner import PathNotFoundError, shortest_path, shortest_path_lengths
+from msrs_torchrl.planning import PathNotFoundError, shortest_path, shortest_path_lengths
+from msrs_torchrl.training import (
+    HindsightRelabel,
+    PlannerPolicy,
+    behaviour_cloning_loss,
+    collect_demonstrations,
+    make_her_replay_buffer,
+    train,
+)
 
 __all__ = [
     "MSRSEnv",
@@ -36,7 +42,9 @@ __all__ = [
     "HindsightRelabel",
     "make_her_replay_buffer",
     "BitFlippingEnv",
+    "train",
     "load_policy",
+    "CheckpointError",
     "run_episodes",
     "EpisodeResults",
     "evaluate_policy",
@@ -49,7 +57,7 @@ __all__ = [
     "shortest_path_lengths",
     "PathNotFoundError",
     "lattice",
-    "planner",
+    "planning",
 ]
 __version__ = "0.1.0"
 
@@ -58,7 +66,7 @@ def _register_gymnasium() -> None:
     import gymnasium
 
     if "msrs_torchrl/MSRS-v0" not in gymnasium.registry:
-        gymnasium.register(id="msrs_torchrl/MSRS-v0", entry_point="msrs_torchrl.gym_env:MSRSGymEnv")
+        gymnasium.register(id="msrs_torchrl/MSRS-v0", entry_point="msrs_torchrl.envs.gymnasium_env:MSRSGymEnv")
 
 
 _register_gymnasium()

@@ -4,25 +4,24 @@ from __future__ import annotations
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 from tensordict import TensorDict
 
 from msrs_torchrl import lattice
-from msrs_torchrl.config import ConfigError, TrainConfig, demo_batch_size, validate_config
-from msrs_torchrl.demonstrations import (
+from msrs_torchrl.config import ConfigError, compose_config, demo_batch_size, validate_config
+from msrs_torchrl.envs import MSRSEnv
+from msrs_torchrl.networks import make_actor
+from msrs_torchrl.planning import shortest_path_length
+from msrs_torchrl.training import make_demo_buffer, make_env
+from msrs_torchrl.training.demonstrations import (
     PlannerPolicy,
     behaviour_cloning_loss,
     collect_demonstrations,
 )
-from msrs_torchrl.env import MSRSEnv
-from msrs_torchrl.models import make_actor
-from msrs_torchrl.planner import shortest_path_length
-from msrs_torchrl.training import make_demo_buffer, make_env
 
 
 def demo_config(n=4, max_steps=16, rows=6, **demos):
-    cfg = OmegaConf.structured(TrainConfig)
-    cfg.env.num_modules, cfg.env.max_steps = n, max_steps
+    cfg = compose_config("config", [f"env.num_modules={n}"])
+    cfg.env.max_steps = max_steps
     cfg.buffer.batch_size, cfg.buffer.slice_len = 64, 8
     cfg.demos.rows = rows
     for key, value in demos.items():

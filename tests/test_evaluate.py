@@ -1,13 +1,12 @@
 """Tests of the evaluation API (``msrs_torchrl.evaluation``) and ``evaluate.py``.
 
-Tiny checkpoints are written straight from ``training.policy_state`` (an untrained 3-module
+Tiny checkpoints are written straight from ``checkpoint.policy_state`` (an untrained 3-module
 network), so nothing here trains. One subprocess runs ``evaluate.py`` end to end and one
 checks the error exit; everything else runs in-process.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -16,28 +15,31 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MaskedCategorical
 
 from msrs_torchrl import lattice
-from msrs_torchrl.config import ConfigError, TrainConfig
+from msrs_torchrl.checkpoint import CheckpointError, load_policy, policy_state
+from msrs_torchrl.config import (
+    ConfigError,
+    EvaluateConfig,
+    compose_config,
+    module_overrides,
+    validate_evaluate_config,
+)
 from msrs_torchrl.evaluation import (
     EVALUATION_FORMAT,
     evaluate_policy,
     load_pairs_file,
-    load_policy,
     replay_states,
     run_episodes,
     t_interval,
-    validate_evaluate_config,
     wilson_interval,
 )
-from msrs_torchrl.models import NEG_INF, make_actor
-from msrs_torchrl.planner import shortest_path
-from msrs_torchrl.training import CheckpointError, policy_state
+from msrs_torchrl.evaluation.run import evaluate
+from msrs_torchrl.networks import NEG_INF, actor_network, make_actor
+from msrs_torchrl.planning import shortest_path
 
 torch.set_num_threads(1)
 
@@ -45,30 +47,18 @@ ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
 
 
-def _load_script():
-    spec = importlib.util.spec_from_file_location("evaluate_script", ROOT / "evaluate.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-evaluate_script = _load_script()
-
-
 def tiny_config(n: int = 3, max_steps: int = 6, mask: bool = True):
-    cfg = OmegaConf.structured(TrainConfig)
-    cfg.env.num_modules = n
-    cfg.env.max_steps = max_steps
-    cfg.network.hidden_sizes = [32, 32]
-    cfg.mask.enabled = mask
-    return cfg
+    return compose_config("config", [
+        "modules=3", f"env.num_modules={n}", f"env.max_steps={max_steps}", "buffer.slice_len=6",
+        "network.hidden_sizes=[32,32]", f"mask.enabled={str(mask).lower()}",
+    ])
 
 
 def write_checkpoint(path: Path, n: int = 3, seed: int = 0, extra: dict | None = None, **kwargs) -> Path:
     cfg = tiny_config(n, **kwargs)
     torch.manual_seed(seed)
     actor = make_actor(n, lattice.num_actions(n), hidden_sizes=(32, 32), masked=True)
-    state = policy_state(cfg, actor.module[0].module)
+    state = policy_state(cfg, actor_network(actor))
     state.update(extra or {})
     torch.save(state, path)
     return path
@@ -80,8 +70,7 @@ def checkpoint(tmp_path_factory) -> Path:
 
 
 def composed(*overrides: str):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="evaluate", overrides=list(overrides))
+    return compose_config("evaluate", overrides)
 
 
 def run_in_process(checkpoint: Path, out_dir: Path, *overrides: str) -> dict:
@@ -89,7 +78,7 @@ def run_in_process(checkpoint: Path, out_dir: Path, *overrides: str) -> dict:
         f"checkpoint={checkpoint}", f"out_dir={out_dir}", "progress=false", "threads=1",
         "rounds=2", "goals=5", "latency_goals=1", "figures=false", *overrides,
     )
-    return evaluate_script.run(cfg)
+    return evaluate(cfg)
 
 
 def run_script(*overrides: str, timeout: int = 120) -> subprocess.CompletedProcess:
@@ -387,7 +376,7 @@ def test_no_checkpoint_given():
 
 
 def test_training_checkpoint_and_unmasked_policy(tmp_path):
-    path = write_checkpoint(tmp_path / "last.pt", mask=False, extra={"counters": {"epoch": 7, "history": {}}})
+    path = write_checkpoint(tmp_path / "last.pt", mask=False, extra={"counters": {"epoch": 7}})
     result = run_in_process(path, tmp_path / "out", "modes=[sampled]")
     assert result["checkpoint"]["kind"] == "training checkpoint"
     assert result["checkpoint"]["counters"] == {"epoch": 7}
@@ -397,7 +386,7 @@ def test_training_checkpoint_and_unmasked_policy(tmp_path):
 
 
 def test_module_alias_on_the_command_line():
-    assert evaluate_script.alias_module_overrides(["evaluate.py", "modules=4", "env.num_modules=6", "seed=1"]) == [
+    assert module_overrides(["evaluate.py", "modules=4", "env.num_modules=6", "seed=1"], key="num_modules") == [
         "evaluate.py", "num_modules=4", "num_modules=6", "seed=1",
     ]
 
@@ -411,8 +400,6 @@ def test_every_yaml_key_has_a_comment():
 
 def test_schema_matches_yaml():
     cfg = composed("checkpoint=x.pt")
-    from msrs_torchrl.evaluation import EvaluateConfig
-
     assert set(cfg.keys()) == set(EvaluateConfig.__dataclass_fields__)
 
 
@@ -454,15 +441,16 @@ def test_evaluate_script_end_to_end(checkpoint, tmp_path):
     assert not list(out.glob(".evaluate-*"))  # no staging folder left
 
 
-def test_evaluate_script_error_exit(checkpoint, tmp_path):
+def test_evaluate_script_error_exit(checkpoint, tmp_path, run_script_in_process):
     out = tmp_path / "eval"
     out.mkdir()
     (out / "evaluation.json").write_text("previous")
-    result = run_script(
-        f"checkpoint={checkpoint}", "modules=5", f"out_dir={out}", f"hydra.run.dir={tmp_path}/hydra",
+    result = run_script_in_process(
+        "evaluate", f"checkpoint={checkpoint}", "modules=5", f"out_dir={out}", f"hydra.run.dir={tmp_path}/hydra",
         "threads=1",
     )
     assert result.returncode == 2
+    assert not (tmp_path / "hydra").exists()  # no empty run directory left behind
     assert "error: checkpoint" in result.stderr and "trained for 3 modules, but 5 modules" in result.stderr
     assert "Traceback" not in result.stderr
     assert (out / "evaluation.json").read_text() == "previous"

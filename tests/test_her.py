@@ -24,8 +24,8 @@ from torchrl.data import (
 )
 from torchrl.envs.utils import check_env_specs, step_mdp
 
-from msrs_torchrl.bit_flipping import BitFlippingEnv
-from msrs_torchrl.her import HindsightRelabel, make_her_replay_buffer
+from msrs_torchrl.envs import BitFlippingEnv
+from msrs_torchrl.training import ROW_KEY, HindsightRelabel, make_her_replay_buffer, tag_rows
 
 TRAJ = ("collector", "traj_ids")
 
@@ -200,6 +200,25 @@ def test_extend_does_not_modify_data_and_sample_relabels():
     assert (sample["desired_goal"] != -1).all()
     # sampling relabels a copy: the storage still holds the original goals
     assert (rb.storage[: len(rb)]["desired_goal"] == -1).all()
+
+
+def test_training_layout_full_slices_of_rows_with_goals_inside_each_episode():
+    """Training's layout: ``slice_key`` row ids (``tag_rows``), strict slices of every row, yet
+    relabelled goals from the sampled step's own episode, at or after it."""
+    batches, _ = coded_batches(frames=9, max_len=5)
+    rb = make_her_replay_buffer(
+        1000, 27, 9, coded_reward, her_ratio=1.0, slice_key=ROW_KEY,
+        generator=torch.Generator().manual_seed(0), relabel_generator=torch.Generator().manual_seed(1),
+    )
+    for epoch, data in enumerate(batches):
+        rb.extend(tag_rows(data, epoch).reshape(-1))
+    for _ in range(5):
+        sample = rb.sample()
+        assert sample.shape == torch.Size([27])  # strict: every slice is a whole row of 9 steps
+        rows = sample[ROW_KEY].reshape(3, 9)
+        assert (rows == rows[:, :1]).all()
+        rel, traj, step, source, t_goal = decode(sample)
+        assert rel.all() and (source == traj).all() and (t_goal >= step).all()
 
 
 def test_her_ratio_zero_leaves_batches_unchanged():
@@ -504,9 +523,9 @@ def test_recomputed_rewards_match_bit_flipping_env():
 
 
 def test_recomputed_rewards_match_msrs_env():
-    msrs = pytest.importorskip("msrs_torchrl.env")
     from torchrl.envs import ActionMask, TransformedEnv
 
+    from msrs_torchrl import envs as msrs
     from msrs_torchrl import lattice
 
     env = msrs.MSRSEnv(num_modules=4, batch_size=(8,), max_steps=16, seed=0)

@@ -3,7 +3,7 @@
 import torch
 
 from msrs_torchrl import lattice
-from msrs_torchrl.models import GoalConditionedMLP, feature_size, goal_features
+from msrs_torchrl.networks import GoalConditionedMLP, feature_size, goal_features
 
 
 def test_feature_sizes_and_relative_flags():

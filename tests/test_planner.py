@@ -15,7 +15,7 @@ import torch
 from tensordict import TensorDict
 
 from msrs_torchrl import MSRSEnv, lattice
-from msrs_torchrl.planner import (
+from msrs_torchrl.planning import (
     BFSResult,
     PathNotFoundError,
     bfs_distances_from,

@@ -1,45 +1,67 @@
-"""Configuration, smoke, resume and learning tests for train.py."""
+"""Training: configs, in-process runs of ``train(cfg)``, resume, and ``train.py`` on the command line."""
 
 from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 
-from msrs_torchrl.config import (
-    ConfigError,
-    quote_numeric_group_choices,
-    register_configs,
-    validate_config,
-)
-from msrs_torchrl.training import load_checkpoint
+from msrs_torchrl.checkpoint import load_checkpoint
+from msrs_torchrl.config import ConfigError, compose_config, module_overrides, validate_config
+from msrs_torchrl.training import train
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
 PRESETS = sorted(p.stem for p in (CONF / "modules").glob("*.yaml"))
 
-register_configs()
+torch.set_num_threads(1)  # small networks: one thread is as fast, and immune to a busy second core
+
+TINY = [
+    "modules=3",
+    "collector.episodes_per_epoch=8",
+    "gradient_steps_per_epoch=4",
+    "buffer.batch_size=32",
+    "buffer.slice_len=8",
+    "checkpoint.every=1",
+    "eval.goals=8",
+    "logger.progress=false",
+    "threads=1",
+]
 
 
 def composed(*overrides: str):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="config", overrides=quote_numeric_group_choices(list(overrides)))
+    return compose_config("config", overrides)
 
 
-def run_train(*overrides: str, timeout: int = 300) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+def train_tiny(run_dir: Path, *overrides: str) -> dict:
+    cfg = composed(*TINY, *overrides)
+    validate_config(cfg)
+    return train(cfg, run_dir)
+
+
+def run_train(*overrides: str, timeout: int = 300, **kwargs) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONWARNINGS": "ignore", "OMP_NUM_THREADS": "1"}
     return subprocess.run(
         [sys.executable, str(ROOT / "train.py"), *overrides],
-        cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env,
+        cwd=kwargs.get("cwd", ROOT), capture_output=True, text=True, timeout=timeout, env=env,
     )
+
+
+def logged_steps(run_dir: Path, name: str) -> list[int]:
+    lines = (run_dir / "msrs_sac" / "scalars" / f"{name}.csv").read_text().splitlines()
+    return [int(line.split(",")[0]) for line in lines]
+
+
+# --------------------------------------------------------------------------- configs
 
 
 @pytest.mark.parametrize("preset", PRESETS)
@@ -64,6 +86,38 @@ def test_paper_settings_in_presets():
         assert list(cfg.network.hidden_sizes) == [256, 256, 256] and cfg.network.layer_norm
 
 
+def test_presets_hold_only_what_differs_from_config_yaml():
+    base = OmegaConf.load(CONF / "config.yaml")
+    for preset in PRESETS:
+        values = OmegaConf.load(CONF / "modules" / f"{preset}.yaml")
+        for key, value in _leaves(OmegaConf.to_container(values)):
+            assert OmegaConf.select(base, key) is not None, f"modules/{preset}.yaml: {key} is not in config.yaml"
+            assert OmegaConf.select(base, key) != value, f"modules/{preset}.yaml repeats config.yaml's {key}={value}"
+
+
+def _leaves(tree: dict, prefix: str = ""):
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            yield from _leaves(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", value
+
+
+def test_editing_a_yaml_value_changes_the_composed_config(tmp_path):
+    conf = tmp_path / "conf"
+    import shutil
+
+    shutil.copytree(CONF, conf)
+    text = (conf / "config.yaml").read_text()
+    assert "\nepochs: 500 " in text and "\ngradient_steps_per_epoch: 40 " in text
+    text = text.replace("\nepochs: 500 ", "\nepochs: 123 ").replace("\ngradient_steps_per_epoch: 40 ", "\ngradient_steps_per_epoch: 7 ")
+    (conf / "config.yaml").write_text(text)
+    four = compose_config("config", ["modules=4"], conf_dir=conf)
+    six = compose_config("config", ["modules=6"], conf_dir=conf)
+    assert four.epochs == 123 and four.gradient_steps_per_epoch == 7
+    assert six.epochs == 1200 and six.gradient_steps_per_epoch == 7  # the preset sets epochs, not the steps
+
+
 def test_every_yaml_key_has_a_comment():
     for path in [CONF / "config.yaml", *sorted((CONF / "modules").glob("*.yaml"))]:
         for number, line in enumerate(path.read_text().splitlines(), 1):
@@ -75,6 +129,11 @@ def test_every_yaml_key_has_a_comment():
 def test_unknown_key_fails():
     with pytest.raises(ConfigCompositionException, match="no_such_key"):
         composed("optim.no_such_key=1")
+
+
+def test_added_key_fails():
+    with pytest.raises(ConfigError, match="unknown config key foo"):
+        validate_config(composed("+foo=1"))
 
 
 def test_wrong_type_fails():
@@ -91,6 +150,8 @@ def test_wrong_type_fails():
         ("env.max_steps=0", "env.max_steps"),
         ("buffer.slice_len=7", "buffer.batch_size"),
         ("network.inputs=pixels", "network.inputs"),
+        ("epochs=0", "epochs"),
+        ("device=tpu", "device"),
     ],
 )
 def test_bad_values_fail_with_the_key_named(override, message):
@@ -98,106 +159,170 @@ def test_bad_values_fail_with_the_key_named(override, message):
         validate_config(composed(override))
 
 
-def test_numeric_preset_quoting():
-    assert quote_numeric_group_choices(["modules=6", "modules=4,6", "seed=1"]) == [
-        "modules='6'", "modules='4','6'", "seed=1",
+def test_module_overrides():
+    assert module_overrides(["modules=6", "modules=4,6", "seed=1", "env.num_modules=5"]) == [
+        "modules='6'", "modules='4','6'", "seed=1", "env.num_modules=5",
     ]
 
 
-def test_bad_override_on_the_command_line(tmp_path):
-    result = run_train("optim.critic_lr=-1", f"hydra.run.dir={tmp_path}/run")
-    assert result.returncode != 0
-    assert "optim.critic_lr" in result.stderr + result.stdout
-    assert not (tmp_path / "run" / "checkpoints").exists()
+# --------------------------------------------------------------------------- training in-process
 
 
-TINY = [
-    "modules=3",
-    "collector.episodes_per_epoch=8",
-    "gradient_steps_per_epoch=4",
-    "buffer.batch_size=32",
-    "buffer.slice_len=8",
-    "checkpoint.every=1",
-    "eval.goals=8",
-    "logger.progress=false",
-    "threads=1",  # small networks: one thread is as fast, and immune to a busy second core
-]
-
-
-def test_smoke_run_then_resume(tmp_path):
-    run_dir = tmp_path / "run"
-    first = run_train(*TINY, "epochs=2", f"hydra.run.dir={run_dir}")
-    assert first.returncode == 0, first.stderr[-3000:]
-    checkpoint = load_checkpoint(run_dir / "checkpoints" / "last.pt")
-    assert checkpoint["counters"]["epoch"] == 2
-    frames_per_epoch = 8 * 10
-    assert checkpoint["counters"]["frames"] == 2 * frames_per_epoch
+def test_tiny_run_writes_checkpoints_logs_and_results(tmp_path):
+    results = train_tiny(tmp_path, "epochs=2")
+    checkpoint = load_checkpoint(tmp_path / "checkpoints" / "last.pt", training=True)
+    assert checkpoint["counters"]["epoch"] == 2 and results["epochs"] == 2
+    assert checkpoint["counters"]["frames"] == 2 * 8 * 10 == results["frames"]
+    assert checkpoint["counters"]["gradient_steps"] == 2 * 4
     assert checkpoint["config"]["env"]["num_modules"] == 3
-    scalars = run_dir / "msrs_sac" / "scalars"
-    success_log = (scalars / "success_rate.csv").read_text().splitlines()
-    assert len(success_log) == 2
-    results = json.loads((run_dir / "results.json").read_text())
-    assert results["epochs"] == 2 and 0.0 <= results["eval_success_greedy"] <= 1.0
-    assert (run_dir / "policy.pt").exists()
-
-    before = (run_dir / "checkpoints" / "last.pt").read_bytes()
-    refused = run_train("resume=" + str(run_dir), "optim.actor_lr=0.1", f"hydra.run.dir={tmp_path}/refused")
-    assert refused.returncode != 0
-    assert "optim.actor_lr=0.1" in refused.stderr + refused.stdout
-    assert (run_dir / "checkpoints" / "last.pt").read_bytes() == before
-
-    resumed = run_train("resume=" + str(run_dir), "epochs=4", f"hydra.run.dir={tmp_path}/second")
-    assert resumed.returncode == 0, resumed.stderr[-3000:]
-    after = load_checkpoint(run_dir / "checkpoints" / "last.pt")
-    assert after["counters"]["epoch"] == 4
-    assert after["counters"]["frames"] == 4 * frames_per_epoch
-    assert after["counters"]["gradient_steps"] == 4 * 4
-    # The log continues where it stopped: epochs 1..4, each once.
-    steps = [int(line.split(",")[0]) for line in (scalars / "success_rate.csv").read_text().splitlines()]
-    assert steps == [1, 2, 3, 4]
-    # The resumed weights started from the checkpoint, not from scratch.
-    assert not torch.equal(
-        checkpoint["loss"]["actor_network_params.module.0.module.net.0.weight"],
-        after["loss"]["actor_network_params.module.0.module.net.0.weight"],
-    )
+    assert logged_steps(tmp_path, "success_rate") == [1, 2]
+    assert json.loads((tmp_path / "results.json").read_text()) == results
+    assert 0.0 <= results["eval_success_greedy"] <= 1.0
+    assert (tmp_path / "policy.pt").exists()
 
 
-def test_resume_of_a_missing_run_fails_clearly(tmp_path):
-    result = run_train(f"resume={tmp_path}/nowhere", f"hydra.run.dir={tmp_path}/run")
-    assert result.returncode != 0
-    assert "checkpoint not found" in result.stderr + result.stdout
+def test_resume_in_process_continues_the_run(tmp_path):
+    train_tiny(tmp_path, "epochs=2")
+    first = load_checkpoint(tmp_path / "checkpoints" / "last.pt", training=True)
+    cfg = OmegaConf.create(first["config"])
+    cfg.epochs = 4
+    train(cfg, tmp_path, first)
+    after = load_checkpoint(tmp_path / "checkpoints" / "last.pt", training=True)
+    assert (after["counters"]["epoch"], after["counters"]["gradient_steps"]) == (4, 16)
+    assert logged_steps(tmp_path, "success_rate") == [1, 2, 3, 4]
+    key = "actor_network_params.module.0.module.net.0.weight"
+    assert not torch.equal(first["loss"][key], after["loss"][key])  # it went on from the checkpoint
+
+
+def test_same_seed_same_weights(tmp_path):
+    train_tiny(tmp_path / "a", "epochs=2", "eval.goals=0")
+    train_tiny(tmp_path / "b", "epochs=2", "eval.goals=0")
+    a = load_checkpoint(tmp_path / "a" / "policy.pt")["actor"]
+    b = load_checkpoint(tmp_path / "b" / "policy.pt")["actor"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
 
 
 def test_ablation_switches_run(tmp_path):
-    result = run_train(*TINY, "epochs=1", "her.enabled=false", "mask.enabled=false", f"hydra.run.dir={tmp_path}/a")
-    assert result.returncode == 0, result.stderr[-3000:]
-    result = run_train(*TINY, "epochs=1", "mask.in_loss=false", f"hydra.run.dir={tmp_path}/b")
-    assert result.returncode == 0, result.stderr[-3000:]
+    train_tiny(tmp_path / "a", "epochs=1", "her.enabled=false", "mask.enabled=false")
+    train_tiny(tmp_path / "b", "epochs=1", "mask.in_loss=false")
     cfg = OmegaConf.create(load_checkpoint(tmp_path / "b" / "checkpoints" / "last.pt")["config"])
     assert cfg.mask.in_loss is False
 
 
 def test_planner_demonstrations_with_behaviour_cloning_run(tmp_path):
-    run_dir = tmp_path / "demos"
-    result = run_train(*TINY, "epochs=2", "demos.rows=4", "demos.bc_weight=1.0", f"hydra.run.dir={run_dir}")
-    assert result.returncode == 0, result.stderr[-3000:]
-    results = json.loads((run_dir / "results.json").read_text())
+    results = train_tiny(tmp_path, "epochs=2", "demos.rows=4", "demos.bc_weight=1.0")
     assert results["demo_frames"] == 4 * 10 and results["demo_success_rate"] == 1.0
     assert results["train_wall_time_s"] >= results["demo_collection_s"] > 0
-    bc_log = (run_dir / "msrs_sac" / "scalars" / "loss_bc.csv").read_text().splitlines()
+    bc_log = (tmp_path / "msrs_sac" / "scalars" / "loss_bc.csv").read_text().splitlines()
     assert len(bc_log) == 2 and all(float(line.split(",")[1]) > 0 for line in bc_log)
-    cfg = OmegaConf.create(load_checkpoint(run_dir / "policy.pt")["config"])
+    cfg = OmegaConf.create(load_checkpoint(tmp_path / "policy.pt")["config"])
     assert cfg.demos.rows == 4 and cfg.demos.bc_weight == 1.0
 
 
+@pytest.mark.slow
 def test_three_modules_learn_to_90_percent_within_three_minutes(tmp_path):
     """A real learning test: the 3-module preset, 30 epochs, evaluated on 200 fresh goals."""
-    run_dir = tmp_path / "learn"
-    result = run_train(
-        "modules=3", "epochs=30", "seed=0", "threads=1", "logger.progress=false", f"hydra.run.dir={run_dir}", timeout=400
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
-    results = json.loads((run_dir / "results.json").read_text())
+    cfg = composed("modules=3", "epochs=30", "seed=0", "threads=1", "logger.progress=false")
+    validate_config(cfg)
+    results = train(cfg, tmp_path)
     assert results["train_wall_time_s"] < 180
     assert results["eval_success_sampled"] >= 0.9, results
     assert results["eval_success_greedy"] >= 0.9, results
+
+
+# --------------------------------------------------------------------------- train.py
+
+
+def test_train_script_prints_its_run_directory_and_files(tmp_path, run_script_in_process):
+    run_dir = tmp_path / "run"
+    result = run_script_in_process("train", *TINY, "epochs=1", f"hydra.run.dir={run_dir}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert f"run directory: {run_dir}" in result.stdout
+    assert f"{run_dir}/policy.pt" in result.stdout and f"{run_dir}/checkpoints/last.pt" in result.stdout
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("optim.actor_lr=-1", "error: invalid config value optim.actor_lr=-1"),
+        ("epochs=0", "error: invalid config value epochs=0"),
+        ("her.strategy=bogus", "error: invalid config value her.strategy='bogus'"),
+        ("+foo=1", "error: unknown config key foo"),
+        ("device=cuda", "error: device=cuda was asked for but CUDA is not available"),
+    ],
+)
+def test_bad_input_prints_one_line_and_leaves_no_run_directory(tmp_path, run_script_in_process, override, message):
+    if override == "device=cuda" and torch.cuda.is_available():
+        pytest.skip("CUDA is available here")
+    run_dir = tmp_path / "run"
+    result = run_script_in_process("train", "modules=3", override, f"hydra.run.dir={run_dir}")
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines()[-1].startswith(message), result.stderr
+    assert "Traceback" not in result.stderr
+    assert not run_dir.exists()
+
+
+def test_resume_errors_are_one_line_and_change_nothing(tmp_path, run_script_in_process):
+    run_dir = tmp_path / "run"
+    train_tiny(run_dir, "epochs=1")
+    before = (run_dir / "checkpoints" / "last.pt").read_bytes()
+    listing = sorted(p.relative_to(run_dir) for p in run_dir.rglob("*"))
+    refused = run_script_in_process("train", f"resume={run_dir}", "optim.actor_lr=0.1")
+    assert refused.returncode == 2 and "optim.actor_lr=0.1" in refused.stderr.strip().splitlines()[-1]
+    assert (run_dir / "checkpoints" / "last.pt").read_bytes() == before
+    assert sorted(p.relative_to(run_dir) for p in run_dir.rglob("*")) == listing
+
+    missing = run_script_in_process("train", f"resume={tmp_path}/nowhere")
+    assert missing.returncode == 2 and "error: checkpoint not found" in missing.stderr
+    assert not (tmp_path / "nowhere").exists()
+
+    policy_only = tmp_path / "policy_only"
+    (policy_only / "checkpoints").mkdir(parents=True)
+    (policy_only / "checkpoints" / "last.pt").write_bytes((run_dir / "policy.pt").read_bytes())
+    refused = run_script_in_process("train", f"resume={policy_only}")
+    assert refused.returncode == 2 and "is a policy file, not a training checkpoint" in refused.stderr
+
+    truncated = tmp_path / "truncated"
+    (truncated / "checkpoints").mkdir(parents=True)
+    (truncated / "checkpoints" / "last.pt").write_bytes(before[: len(before) // 2])
+    refused = run_script_in_process("train", f"resume={truncated}")
+    assert refused.returncode == 2 and "is corrupt or not a torch file" in refused.stderr
+
+
+def test_sigkill_between_checkpoints_then_resume_logs_each_epoch_once(tmp_path):
+    """Kill -9 after epoch 4 is logged while the last checkpoint holds epoch 3; resume; every
+    CSV then has each epoch once and the counters equal an uninterrupted run's."""
+    run_dir = tmp_path / "killed"
+    args = [*TINY, "epochs=8", "checkpoint.every=3", "gradient_steps_per_epoch=24"]
+    env = {**os.environ, "PYTHONWARNINGS": "ignore", "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen(
+        [sys.executable, str(ROOT / "train.py"), *args, f"hydra.run.dir={run_dir}"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+    )
+    success_log = run_dir / "msrs_sac" / "scalars" / "success_rate.csv"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and process.poll() is None:
+        if success_log.exists() and len(success_log.read_text().splitlines()) >= 4:
+            process.send_signal(signal.SIGKILL)
+            break
+        time.sleep(0.01)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == -signal.SIGKILL, "the run ended before it could be killed"
+    assert "leaked semaphore" not in stderr
+    checkpointed = load_checkpoint(run_dir / "checkpoints" / "last.pt", training=True)["counters"]["epoch"]
+    assert checkpointed < max(logged_steps(run_dir, "success_rate")), "no epoch logged after the checkpoint"
+
+    resumed = run_train(f"resume={run_dir}")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    for csv in sorted((run_dir / "msrs_sac" / "scalars").glob("*.csv")):
+        steps = logged_steps(run_dir, csv.stem)
+        expected = [8] if csv.stem.startswith("eval_") else list(range(1, 9))
+        assert steps == expected, csv.name
+    assert "resumed" in (run_dir / "train.log").read_text()
+    assert not (run_dir.parent / "outputs").exists()
+
+    reference = tmp_path / "uninterrupted"
+    train_tiny(reference, "epochs=8", "checkpoint.every=3", "gradient_steps_per_epoch=24")
+    counters = [load_checkpoint(d / "checkpoints" / "last.pt")["counters"] for d in (run_dir, reference)]
+    for key in ("epoch", "frames", "gradient_steps", "actor_updates"):
+        assert counters[0][key] == counters[1][key], key

@@ -1,5 +1,6 @@
 # @package _global_
 # 3 modules: a small, fast preset for smoke tests and the learning test.
+# Only what differs from conf/config.yaml (the 4-module paper setting).
 epochs: 60                # training epochs
 env:
   num_modules: 3          # modules
@@ -11,6 +12,3 @@ buffer:
   size: 200000            # transitions
   batch_size: 256         # batch size
   slice_len: 8            # transitions per slice (32 slices per batch)
-loss:
-  init_log_alpha: -2.0    # initial log alpha
-  target_update_every: 3  # target update every 3 actor updates

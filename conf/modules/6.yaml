@@ -1,5 +1,6 @@
 # @package _global_
 # 6 modules: the paper's Table 1 and its published code.
+# Only what differs from conf/config.yaml (the 4-module paper setting).
 epochs: 1200              # training epochs
 env:
   num_modules: 6          # modules
@@ -9,8 +10,7 @@ collector:
   episodes_per_epoch: 500 # episodes per epoch ("batch number")
 buffer:
   size: 1000000           # 1e6 transitions
-  batch_size: 256         # batch size
-  slice_len: 16           # transitions per slice (16 slices per batch)
+  batch_size: 256         # batch size (16 slices of 16 per batch)
 loss:
   init_log_alpha: -1.0    # initial log alpha
   target_update_every: 5  # target update every 5 actor updates

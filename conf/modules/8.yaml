@@ -1,5 +1,6 @@
 # @package _global_
 # 8 modules: our extension, scaled from the 6-module preset.
+# Only what differs from conf/config.yaml (the 4-module paper setting).
 epochs: 1500              # training epochs
 env:
   num_modules: 8          # modules
@@ -9,8 +10,7 @@ collector:
   episodes_per_epoch: 500 # episodes per epoch
 buffer:
   size: 1000000           # 1e6 transitions
-  batch_size: 256         # batch size
-  slice_len: 16           # transitions per slice (16 slices per batch)
+  batch_size: 256         # batch size (16 slices of 16 per batch)
 loss:
   init_log_alpha: -1.0    # initial log alpha
   target_update_every: 5  # target update every 5 actor updates

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from msrs_torchrl.env import MSRSEnv
+from msrs_torchrl.envs.msrs import MSRSEnv, default_max_steps
 
 __all__ = ["MSRSGymEnv"]
 
@@ -31,7 +31,7 @@ class MSRSGymEnv(gym.Env):
 
     def __init__(self, num_modules: int = 4, max_steps: int | None = None, invalid_action: str = "noop", **kwargs):
         if max_steps is None:
-            max_steps = 16 if num_modules <= 4 else 25
+            max_steps = default_max_steps(num_modules)
         self._env = MSRSEnv(
             num_modules=num_modules, batch_size=(1,), max_steps=max_steps, invalid_action=invalid_action, **kwargs
         )

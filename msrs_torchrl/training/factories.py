@@ -1,30 +1,26 @@
-"""Factories and the training loop for goal-conditioned discrete SAC with HER and masking.
-
-``train.py`` calls these in a fixed order (logger, seed, env, model, loss, buffer,
-optimisers, collector, loop), as TorchRL's sota-implementations do.
+"""Factories of a training run, from its config: environment, networks, loss, replay buffers,
+optimisers, collector. :func:`msrs_torchrl.training.train` calls them in TorchRL's
+sota-implementations order (logger, seed, env, model, loss, buffer, optimisers, collector, loop).
 """
 
 from __future__ import annotations
 
 import math
-import os
 import time
-from dataclasses import dataclass
-from pathlib import Path
 
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
+from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import ActionMask, Compose, RewardSum, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import DiscreteSACLoss, SoftUpdate
 
 from msrs_torchrl.config import demo_batch_size
-from msrs_torchrl.demonstrations import collect_demonstrations
-from msrs_torchrl.env import MSRSEnv
-from msrs_torchrl.her import HindsightRelabel
-from msrs_torchrl.models import make_actor, make_qvalue
+from msrs_torchrl.envs import MSRSEnv, invalid_action_mode
+from msrs_torchrl.networks import actor_network, make_actor, make_qvalue
+from msrs_torchrl.training.buffers import ROW_KEY, make_her_replay_buffer, tag_rows
+from msrs_torchrl.training.demonstrations import collect_demonstrations
 
 __all__ = [
     "make_env",
@@ -34,16 +30,7 @@ __all__ = [
     "make_demo_buffer",
     "make_optimizers",
     "make_collector",
-    "Counters",
-    "save_checkpoint",
-    "load_checkpoint",
-    "atomic_save",
-    "policy_state",
-    "tag_rows",
-    "CHECKPOINT_FORMAT",
 ]
-
-CHECKPOINT_FORMAT = "msrs-torchrl/checkpoint-v1"
 
 
 def make_env(cfg: DictConfig, num_envs: int, seed: int, device: str = "cpu") -> TransformedEnv:
@@ -61,7 +48,7 @@ def make_env(cfg: DictConfig, num_envs: int, seed: int, device: str = "cpu") -> 
         noop_reward=e.noop_reward,
         # Without the mask the agent may pick forbidden moves: they do nothing and cost
         # the no-op reward (the paper's ablation).
-        invalid_action="raise" if cfg.mask.enabled else "noop",
+        invalid_action=invalid_action_mode(cfg.mask.enabled),
         device=device,
         seed=seed,
     )
@@ -76,7 +63,7 @@ def make_models(cfg: DictConfig, action_spec, device: str = "cpu"):
     num_actions = action_spec.space.n
     kwargs = dict(hidden_sizes=tuple(cfg.network.hidden_sizes), layer_norm=cfg.network.layer_norm, inputs=cfg.network.inputs)
     policy = make_actor(n, num_actions, action_spec, masked=cfg.mask.enabled, **kwargs)
-    network = policy.module[0].module  # the GoalConditionedMLP behind the logits
+    network = actor_network(policy)
     # The published code masks only while collecting (mask.in_loss=false): the loss then
     # sees an unmasked actor that shares the policy's network.
     masked_loss = cfg.mask.enabled and cfg.mask.in_loss
@@ -105,42 +92,30 @@ def make_loss(cfg: DictConfig, loss_actor, qvalue, num_actions: int, device: str
     return loss, updater
 
 
-ROW_KEY = "row_id"
-
-
 def make_buffer(
     cfg: DictConfig, reward_fn, total_frames: int, seed: int, batch_size: int | None = None
 ) -> TensorDictReplayBuffer:
-    """Slices of collector rows, relabelled by :class:`HindsightRelabel` (ratio 0 without HER).
+    """Training's replay buffer: :func:`make_her_replay_buffer` over rows tagged by
+    :func:`tag_rows` (HER ratio 0 without HER).
 
     The collector resets every environment at the start of each epoch, so each stored row
-    (one environment's ``max_steps`` steps of one epoch, tagged with ``row_id``) begins an
-    episode. The sampler cuts fixed-length slices out of rows, so every batch holds exactly
-    ``batch_size`` transitions; the transform keeps each relabelled goal inside its own
-    episode (trajectory ids and done flags) and at or after the sampled step.
+    (one environment's ``max_steps`` steps of one epoch) begins an episode. The sampler cuts
+    fixed-length slices out of rows, so every batch holds exactly ``batch_size`` transitions;
+    the transform keeps each relabelled goal inside its own episode (trajectory ids and done
+    flags) and at or after the sampled step.
     """
     batch_size = cfg.buffer.batch_size if batch_size is None else batch_size
-    capacity = int(min(cfg.buffer.size, max(total_frames, batch_size)))
-    relabel = HindsightRelabel(
+    return make_her_replay_buffer(
+        int(min(cfg.buffer.size, max(total_frames, batch_size))),
+        batch_size,
+        cfg.buffer.slice_len,
         reward_fn,
         her_ratio=cfg.her.ratio if cfg.her.enabled else 0.0,
         strategy=cfg.her.strategy,
         traj_key=("collector", "traj_ids"),
-        generator=torch.Generator().manual_seed(seed + 3),
-    )
-    sampler = SliceSampler(
-        slice_len=cfg.buffer.slice_len,
-        traj_key=ROW_KEY,
-        strict_length=True,
-        truncated_key=None,  # keep the environment's own done / truncated flags (see her.py)
-        cache_values=True,
-    )
-    return TensorDictReplayBuffer(
-        storage=LazyTensorStorage(capacity),
-        sampler=sampler,
-        batch_size=batch_size,
-        transform=relabel,
+        slice_key=ROW_KEY,
         generator=torch.Generator().manual_seed(seed + 2),
+        relabel_generator=torch.Generator().manual_seed(seed + 3),
     )
 
 
@@ -177,13 +152,6 @@ def make_demo_buffer(cfg: DictConfig, reward_fn, seed: int) -> tuple[TensorDictR
     return buffer, stats
 
 
-def tag_rows(data, epoch: int):
-    """Give every row of a ``[B, T]`` collector batch an id unique over the run."""
-    rows = torch.arange(data.shape[0], dtype=torch.int64) + epoch * data.shape[0]
-    data.set(ROW_KEY, rows[:, None].expand(data.shape).clone())
-    return data
-
-
 def make_optimizers(cfg: DictConfig, loss: DiscreteSACLoss) -> dict[str, torch.optim.Optimizer]:
     return {
         "actor": torch.optim.Adam(list(loss.actor_network_params.flatten_keys().values()), lr=cfg.optim.actor_lr),
@@ -209,99 +177,3 @@ def make_collector(cfg: DictConfig, env, policy, epochs: int, device: str = "cpu
         storing_device="cpu",
         auto_register_policy_transforms=False,
     )
-
-
-@dataclass
-class Counters:
-    epoch: int = 0
-    frames: int = 0
-    gradient_steps: int = 0
-    actor_updates: int = 0
-    wall_time: float = 0.0
-
-
-def atomic_save(obj, path: Path) -> None:
-    """Write ``obj`` next to ``path`` and rename it into place: no torn file on a crash."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        torch.save(obj, tmp)
-        with open(tmp, "rb") as handle:
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
-def policy_state(cfg: DictConfig, network: torch.nn.Module) -> dict:
-    """What :func:`msrs_torchrl.load_policy` needs: the actor's weights and the config."""
-    return {
-        "format": CHECKPOINT_FORMAT,
-        "config": OmegaConf.to_container(cfg, resolve=True),
-        "actor": {k: v.detach().cpu() for k, v in network.state_dict().items()},
-    }
-
-
-def save_checkpoint(
-    path: Path,
-    cfg: DictConfig,
-    network: torch.nn.Module,
-    loss: DiscreteSACLoss,
-    optimizers: dict,
-    counters: Counters,
-    env_generator: torch.Generator,
-) -> None:
-    state = policy_state(cfg, network)
-    state.update(
-        loss={k: v.detach().cpu() for k, v in loss.state_dict().items()},
-        optimizers={name: opt.state_dict() for name, opt in optimizers.items()},
-        counters=counters.__dict__.copy(),
-        rng={
-            "torch": torch.get_rng_state(),
-            "env": env_generator.get_state(),
-        },
-    )
-    atomic_save(state, Path(path))
-
-
-class CheckpointError(ValueError):
-    """A checkpoint is missing, unreadable, or not one of ours."""
-
-
-def load_checkpoint(path: str | os.PathLike) -> dict:
-    """Load a checkpoint or a policy file written by this project, with clear errors."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    if path.is_dir():
-        raise CheckpointError(f"checkpoint path is a directory, not a file: {path}")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as err:  # torch raises several types for truncated or foreign files
-        raise CheckpointError(f"checkpoint {path} is corrupt or not a torch file: {err}") from err
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path} is not an msrs-torchrl checkpoint (expected format {CHECKPOINT_FORMAT!r})")
-    for key in ("config", "actor"):
-        if key not in state:
-            raise CheckpointError(f"checkpoint {path} has no {key!r} entry")
-    return state
-
-
-def training_stats(data) -> dict[str, float]:
-    """Success rate and episode reward over the episodes that ended in a collected batch."""
-    done = data["next", "done"].squeeze(-1)
-    episodes = int(done.sum())
-    stats = {"episodes": float(episodes)}
-    if episodes:
-        stats["success_rate"] = float(data["next", "terminated"].squeeze(-1)[done].float().mean())
-        stats["episode_reward"] = float(data["next", "episode_reward"].squeeze(-1)[done].mean())
-    return stats
-
-
-class Timer:
-    def __init__(self):
-        self.start = time.perf_counter()
-
-    def __call__(self) -> float:
-        return time.perf_counter() - self.start

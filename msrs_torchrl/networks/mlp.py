@@ -1,18 +1,11 @@
-"""Goal-conditioned networks: a masked categorical actor and twin Q networks for discrete SAC."""
+"""The paper's goal-conditioned MLP: flat features of the configuration and goal to one value per action."""
 
 from __future__ import annotations
 
 import torch
-from tensordict.nn import TensorDictModule
 from torch import nn
-from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
-__all__ = ["GoalConditionedMLP", "goal_features", "make_actor", "make_qvalue", "NEG_INF"]
-
-#: Logit given to masked actions. With the default ``-inf``, ``DiscreteSACLoss`` in
-#: torchrl 0.14 returns NaN actor and alpha losses (0 * -inf); -1e9 keeps every loss finite
-#: and still gives masked actions probability 0.
-NEG_INF = -1e9
+__all__ = ["GoalConditionedMLP", "goal_features", "feature_size"]
 
 
 def goal_features(positions: torch.Tensor, desired_goal: torch.Tensor, inputs: str = "absolute") -> torch.Tensor:
@@ -71,51 +64,3 @@ class GoalConditionedMLP(nn.Module):
 
     def forward(self, positions: torch.Tensor, desired_goal: torch.Tensor) -> torch.Tensor:
         return self.net(goal_features(positions, desired_goal, self.inputs))
-
-
-def make_actor(
-    num_modules: int,
-    num_actions: int,
-    action_spec=None,
-    hidden_sizes=(256, 256, 256),
-    layer_norm: bool = True,
-    inputs: str = "absolute",
-    masked: bool = True,
-    module: nn.Module | None = None,
-) -> ProbabilisticActor:
-    """A ``ProbabilisticActor`` reading ``positions``, ``desired_goal`` (and ``action_mask``
-    when ``masked``) and writing ``action``; pass ``module`` to share another actor's network."""
-    if module is None:
-        module = GoalConditionedMLP(num_modules, num_actions, hidden_sizes, layer_norm, inputs)
-    logits = TensorDictModule(module, in_keys=["positions", "desired_goal"], out_keys=["logits"])
-    if masked:
-        return ProbabilisticActor(
-            logits,
-            in_keys={"logits": "logits", "mask": "action_mask"},
-            distribution_class=MaskedCategorical,
-            distribution_kwargs={"neg_inf": NEG_INF},
-            spec=action_spec,
-            return_log_prob=False,
-        )
-    return ProbabilisticActor(
-        logits,
-        in_keys=["logits"],
-        distribution_class=torch.distributions.Categorical,
-        spec=action_spec,
-        return_log_prob=False,
-    )
-
-
-def make_qvalue(
-    num_modules: int,
-    num_actions: int,
-    hidden_sizes=(256, 256, 256),
-    layer_norm: bool = True,
-    inputs: str = "absolute",
-) -> TensorDictModule:
-    """A Q network writing ``action_value`` (one value per action) for ``DiscreteSACLoss``."""
-    return TensorDictModule(
-        GoalConditionedMLP(num_modules, num_actions, hidden_sizes, layer_norm, inputs),
-        in_keys=["positions", "desired_goal"],
-        out_keys=["action_value"],
-    )

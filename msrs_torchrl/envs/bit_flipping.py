@@ -4,7 +4,7 @@ Andrychowicz et al. (2017), "Hindsight Experience Replay", section 3.1: the stat
 ``n_bits`` bits, the goal another one, an action flips one bit, and the reward is ``0`` when the
 state equals the goal and ``-1`` otherwise. Without hindsight relabelling an off-policy learner
 almost never sees a success once ``n_bits`` is larger than about 10; with HER it solves it. The
-project uses it to check :class:`~msrs_torchrl.her.HindsightRelabel` outside the lattice.
+project uses it to check :class:`~msrs_torchrl.training.her.HindsightRelabel` outside the lattice.
 """
 
 from __future__ import annotations
@@ -102,7 +102,7 @@ class BitFlippingEnv(EnvBase):
 
         Reads ``("next", "achieved_goal")`` and ``desired_goal``; returns a ``(*b, 1)`` float32
         reward (``0`` on success, ``-1`` otherwise) and a ``(*b, 1)`` bool success flag. This is
-        the ``reward_fn`` of :class:`~msrs_torchrl.her.HindsightRelabel` for this environment.
+        the ``reward_fn`` of :class:`~msrs_torchrl.training.her.HindsightRelabel` for this environment.
         """
         return BitFlippingEnv._reward(td.get(("next", "achieved_goal")), td.get("desired_goal"))
 

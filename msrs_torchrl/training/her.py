@@ -2,7 +2,7 @@
 
 :class:`HindsightRelabel` relabels sampled transitions with goals achieved later in their own
 trajectory (Andrychowicz et al., 2017, "Hindsight Experience Replay"), and
-:func:`make_her_replay_buffer` builds the replay buffer it is meant for: a
+:func:`~msrs_torchrl.training.buffers.make_her_replay_buffer` builds the replay buffer it is meant for: a
 :class:`~torchrl.data.TensorDictReplayBuffer` whose :class:`~torchrl.data.SliceSampler` returns
 contiguous pieces of trajectories, so that the transform sees the future of every step it
 relabels.
@@ -20,7 +20,7 @@ How the pieces fit (torchrl 0.14, checked in ``tests/test_her.py``):
   and a slice never covers both. ``SliceSampler(fragmented=True, step_key="step_count")``
   rebuilds whole trajectories from ids and step numbers wherever they are stored; it needs a
   step counter in the data (torchrl's ``StepCounter`` transform, or an environment that writes
-  ``step_count`` like :class:`~msrs_torchrl.bit_flipping.BitFlippingEnv`).
+  ``step_count`` like :class:`~msrs_torchrl.envs.BitFlippingEnv`).
 - A ``SliceSampler`` with its default ``truncated_key=("next", "truncated")`` writes
   ``("next", "truncated")``, ``("next", "done")`` and ``("next", "terminated")`` into the batch
   *after* the transform has run, from the stored values: that would undo the termination this
@@ -39,11 +39,9 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey, unravel_key
-from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
-from torchrl.data.replay_buffers.storages import Storage
 from torchrl.envs.transforms import Transform
 
-__all__ = ["HindsightRelabel", "make_her_replay_buffer", "STRATEGIES"]
+__all__ = ["HindsightRelabel", "STRATEGIES"]
 
 #: Goal-selection strategies of :class:`HindsightRelabel`.
 STRATEGIES = ("future", "final", "episode")
@@ -132,8 +130,8 @@ class HindsightRelabel(Transform):
     buffer uses a ``SliceSampler`` anyway, or when ``reward_fn`` also decides termination.
 
     Args:
-        reward_fn: ``reward_fn(td)`` as above. For :class:`~msrs_torchrl.env.MSRSEnv`, its
-            ``compute_reward``; for :class:`~msrs_torchrl.bit_flipping.BitFlippingEnv`, its
+        reward_fn: ``reward_fn(td)`` as above. For :class:`~msrs_torchrl.envs.MSRSEnv`, its
+            ``compute_reward``; for :class:`~msrs_torchrl.envs.BitFlippingEnv`, its
             ``reward_fn``.
 
     Keyword Args:
@@ -164,7 +162,7 @@ class HindsightRelabel(Transform):
 
     Examples:
         >>> from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
-        >>> from msrs_torchrl.bit_flipping import BitFlippingEnv
+        >>> from msrs_torchrl.envs import BitFlippingEnv
         >>> rb = TensorDictReplayBuffer(
         ...     storage=LazyTensorStorage(100_000),
         ...     sampler=SliceSampler(
@@ -382,85 +380,3 @@ class HindsightRelabel(Transform):
         new[idx] = values
         td.set(key, new.reshape(*td.shape, *row_shape))
         return values
-
-
-def make_her_replay_buffer(
-    capacity: int,
-    batch_size: int,
-    slice_len: int,
-    reward_fn: RewardFn,
-    *,
-    her_ratio: float = 0.8,
-    strategy: str = "future",
-    storage: Storage | None = None,
-    traj_key: NestedKey = ("collector", "traj_ids"),
-    step_key: NestedKey | None = None,
-    generator: torch.Generator | None = None,
-    relabel_kwargs: dict[str, Any] | None = None,
-    **kwargs: Any,
-) -> TensorDictReplayBuffer:
-    """A replay buffer of slices of trajectories, relabelled by :class:`HindsightRelabel`.
-
-    Extend it with collector batches flattened row major, ``rb.extend(data.reshape(-1))`` for a
-    ``[B, T]`` batch from :class:`torchrl.collectors.Collector` (which writes ``traj_key``), or
-    with any 1-D data in which each trajectory's steps are stored in order. Each sample is made
-    of ``batch_size // slice_len`` slices, each a contiguous run of at most ``slice_len`` steps
-    of one trajectory: runs shorter than ``slice_len`` (short episodes, and pieces of episodes
-    cut by the end of a collector batch) are returned whole, so a batch can hold fewer than
-    ``batch_size`` transitions (``SliceSampler(strict_length=False)``; a strict sampler would
-    never return the short, successful episodes).
-
-    Args:
-        capacity: transitions kept (``LazyTensorStorage(capacity)`` unless ``storage`` is given).
-        batch_size: transitions per sample at most; a multiple of ``slice_len``.
-        slice_len: longest slice. At least the episode length to see the whole remaining
-            episode of every sampled step (with ``step_key``; without it, the rest of the
-            episode's piece in its collector batch).
-        reward_fn: see :class:`HindsightRelabel`.
-
-    Keyword Args:
-        her_ratio, strategy: see :class:`HindsightRelabel`.
-        storage: a 1-D storage to use instead of ``LazyTensorStorage(capacity)``.
-        traj_key: trajectory ids; the collector's by default.
-        step_key: a step counter stored with the data (e.g. ``"step_count"``). When given, the
-            sampler is ``SliceSampler(fragmented=True, step_key=step_key)``, which joins the
-            pieces of a trajectory stored in different collector batches, and slices can span a
-            whole episode. The ``(trajectory id, step)`` pairs must then be unique in the
-            buffer: a new collector that restarts its ids at 0 while old data is stored makes
-            sampling fail. Default ``None``: plain ``SliceSampler`` over storage runs.
-        generator: seeds the buffer's sampling (``rb.set_rng``) and, through a seed drawn from
-            it, the transform's own generator.
-        relabel_kwargs: further keyword arguments of :class:`HindsightRelabel` (key names).
-        **kwargs: forwarded to :class:`~torchrl.data.TensorDictReplayBuffer` (e.g. ``prefetch``).
-    """
-    if slice_len < 1 or batch_size < slice_len or batch_size % slice_len:
-        raise ValueError(
-            f"batch_size must be a positive multiple of slice_len, got batch_size={batch_size}, slice_len={slice_len}"
-        )
-    transform_gen = None
-    if generator is not None:
-        seed = int(torch.randint(0, 2**62, (), generator=generator, device=generator.device))
-        transform_gen = torch.Generator(device=generator.device).manual_seed(seed)
-    transform_kwargs: dict[str, Any] = {"traj_key": traj_key, "generator": transform_gen}
-    sampler_kwargs: dict[str, Any] = {}
-    if step_key is not None:
-        transform_kwargs["step_key"] = step_key
-        sampler_kwargs = {"fragmented": True, "step_key": step_key}
-    transform_kwargs.update(relabel_kwargs or {})
-    transform = HindsightRelabel(reward_fn, her_ratio=her_ratio, strategy=strategy, **transform_kwargs)
-    sampler = SliceSampler(
-        slice_len=slice_len,
-        traj_key=traj_key,
-        strict_length=False,
-        truncated_key=None,
-        cache_values=True,
-        **sampler_kwargs,
-    )
-    return TensorDictReplayBuffer(
-        storage=storage if storage is not None else LazyTensorStorage(capacity),
-        sampler=sampler,
-        batch_size=batch_size,
-        transform=transform,
-        generator=generator,
-        **kwargs,
-    )

@@ -260,9 +260,7 @@ def _check_goal(goal, n: int, name: str = "goal") -> torch.Tensor:
         raise ValueError(
             f"{name} must be one configuration of shape ({n}, 3), got shape {tuple(goal.shape)}"
         )
-    # Origin first: the goal set doubles as the goal's canonical state.
-    order = (goal.abs().sum(-1) != 0).long().argsort(stable=True)
-    return goal[order]
+    return lattice.origin_first(goal)  # the goal set doubles as the goal's canonical state
 
 
 def _check_max_depth(max_depth) -> int | None:
@@ -398,8 +396,7 @@ class BFSResult:
         ).cpu()
         single = goals.dim() == 2
         goals = goals.reshape(-1, self.n, 3)
-        order = (goals.abs().sum(-1) != 0).long().argsort(dim=1, stable=True)
-        goals = goals.gather(1, order[..., None].expand(-1, -1, 3))
+        goals = lattice.origin_first(goals)
         keys = _encoder(self.n).keys(goals)
         out = torch.full((goals.shape[0],), -1, dtype=torch.int64)
         for d, table in enumerate(self.level_keys):
@@ -471,8 +468,7 @@ def shortest_path_lengths(
     ).cpu()
     if goals.dim() != 3:
         raise ValueError(f"goals must have shape (G, {n}, 3), got {tuple(goals.shape)}")
-    order = (goals.abs().sum(-1) != 0).long().argsort(dim=1, stable=True)
-    keys = _encoder(n).keys(goals.gather(1, order[..., None].expand(-1, -1, 3)))
+    keys = _encoder(n).keys(lattice.origin_first(goals))
     found = torch.full((goals.shape[0],), -1, dtype=torch.int64)
 
     def done(result: BFSResult) -> bool:

@@ -10,64 +10,28 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from msrs_torchrl import lattice
+from msrs_torchrl.envs.reward import GoalReward, shaped_reward
 
-__all__ = ["MSRSEnv", "GoalReward", "goal_reward", "shaped_reward", "GOAL_SAMPLERS", "START_MODES"]
+__all__ = ["MSRSEnv", "START_MODES", "INVALID_ACTION_MODES", "DEFAULT_MAX_STEPS", "default_max_steps", "invalid_action_mode"]
 
-GOAL_SAMPLERS = ("growth", "uniform")
-START_MODES = ("line", "random", "given")
+START_MODES = (*lattice.START_SAMPLERS, "given")
 INVALID_ACTION_MODES = ("raise", "noop")
 
-
-def goal_reward(
-    achieved_goal: torch.Tensor,
-    next_achieved_goal: torch.Tensor,
-    desired_goal: torch.Tensor,
-    distance_scale: float = 40.0,
-    success_reward: float = 10.0,
-    noop_reward: float = -1.0,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """The spec's reward for transitions ``s -> s'`` under goal ``g``, vectorised.
-
-    Inputs are int64 configurations ``(*batch, n, 3)`` in module 0's frame: ``s``
-    (``achieved_goal``), ``s'`` (``("next", "achieved_goal")``) and ``g``
-    (``desired_goal``). Returns ``reward (*batch, 1)`` float32 and ``terminated
-    (*batch, 1)`` bool (``s'`` matches ``g``):
-
-    * ``success_reward`` when ``s'`` matches ``g``;
-    * ``noop_reward`` when the configuration did not change (the no-op, or an invalid
-      action that was ignored) before success;
-    * otherwise ``(D(s, g) - D(s', g)) / distance_scale``, ``D`` the Hungarian distance.
-    """
-    success = lattice.matches_goal(next_achieved_goal, desired_goal)
-    unchanged = (achieved_goal == next_achieved_goal).flatten(-2).all(-1)
-    progress = lattice.assignment_distance(achieved_goal, desired_goal) - lattice.assignment_distance(
-        next_achieved_goal, desired_goal
-    )
-    reward = shaped_reward(success, unchanged, progress, distance_scale, success_reward, noop_reward)
-    return reward.unsqueeze(-1), success.unsqueeze(-1)
+#: Episode horizons of the presets (``conf/modules/*.yaml``; a test keeps the two equal).
+DEFAULT_MAX_STEPS = {3: 10, 4: 16, 6: 25, 8: 36}
 
 
-def shaped_reward(
-    success: torch.Tensor,
-    unchanged: torch.Tensor,
-    progress: torch.Tensor,
-    distance_scale: float,
-    success_reward: float,
-    noop_reward: float,
-) -> torch.Tensor:
-    """The spec's reward from its three ingredients, float32 ``(*batch,)``: ``success_reward``
-    on success, else ``noop_reward`` if nothing moved, else ``progress / distance_scale``
-    with ``progress = D(s, g) - D(s', g)``. Shared by the env step and :func:`goal_reward`."""
-    reward = torch.where(
-        success,
-        torch.as_tensor(success_reward, dtype=progress.dtype, device=progress.device),
-        torch.where(
-            unchanged,
-            torch.as_tensor(noop_reward, dtype=progress.dtype, device=progress.device),
-            progress / distance_scale,
-        ),
-    )
-    return reward.to(torch.float32)
+def default_max_steps(num_modules: int) -> int:
+    """The preset's horizon for ``num_modules``; between presets, the next larger preset's;
+    beyond them, 4.5 steps per module (the 8-module preset's ratio)."""
+    larger = [n for n in DEFAULT_MAX_STEPS if n >= num_modules]
+    return DEFAULT_MAX_STEPS[min(larger)] if larger else int(4.5 * num_modules)
+
+
+def invalid_action_mode(masked: bool) -> str:
+    """How an environment treats forbidden actions: masked policies never pick one, so one is
+    a bug (``"raise"``); unmasked ones (the paper's ablation) have them ignored (``"noop"``)."""
+    return "raise" if masked else "noop"
 
 
 class MSRSEnv(EnvBase):
@@ -130,8 +94,8 @@ class MSRSEnv(EnvBase):
             raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
         if isinstance(episodes_per_goal, bool) or not isinstance(episodes_per_goal, int) or episodes_per_goal < 1:
             raise ValueError(f"episodes_per_goal must be an int >= 1, got {episodes_per_goal!r}")
-        if goal_sampler not in GOAL_SAMPLERS:
-            raise ValueError(f"goal_sampler must be one of {GOAL_SAMPLERS}, got {goal_sampler!r}")
+        if goal_sampler not in lattice.GOAL_SAMPLERS:
+            raise ValueError(f"goal_sampler must be one of {lattice.GOAL_SAMPLERS}, got {goal_sampler!r}")
         if start not in START_MODES:
             raise ValueError(f"start must be one of {START_MODES}, got {start!r}")
         if invalid_action not in INVALID_ACTION_MODES:
@@ -213,19 +177,27 @@ class MSRSEnv(EnvBase):
         self._generator.manual_seed(int(seed))
         return seed
 
+    def get_rng_state(self) -> torch.Tensor:
+        """The state of the generator behind starts and goals (for checkpoints)."""
+        return self._generator.get_state()
+
+    def set_rng_state(self, state: torch.Tensor) -> None:
+        """Restore a state from :meth:`get_rng_state`: the draws continue where they stopped."""
+        self._generator.set_state(state)
+
     # ------------------------------------------------------------------ reset
 
     def _flat(self, tensor: torch.Tensor, trailing: int) -> torch.Tensor:
         return tensor.reshape(self._num_envs, *tensor.shape[tensor.dim() - trailing :])
 
     def _draw_goals(self, count: int, avoid: torch.Tensor) -> torch.Tensor:
-        sampler = lattice.random_growth_goals if self.goal_sampler == "growth" else lattice.uniform_shape_goals
-        return sampler(self.num_modules, count, generator=self._generator, avoid=avoid.cpu()).to(self.device)
+        goals = lattice.sample_goals(self.goal_sampler, self.num_modules, count, self._generator, avoid=avoid.cpu())
+        return goals.to(self.device)
 
     def _draw_starts(self, count: int) -> torch.Tensor:
-        if self.start == "random":
-            return lattice.random_configurations(self.num_modules, count, generator=self._generator).to(self.device)
-        return self.start_positions.to(self.device).expand(count, -1, -1).clone()
+        if self.start == "given":
+            return self.start_positions.to(self.device).expand(count, -1, -1).clone()
+        return lattice.sample_starts(self.start, self.num_modules, count, self._generator).to(self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         n = self.num_modules
@@ -354,22 +326,3 @@ class MSRSEnv(EnvBase):
 
 class _BatchSizeError(ValueError, RuntimeError):
     """A tensordict whose batch size is not the environment's."""
-
-
-class GoalReward:
-    """Picklable callable form of :func:`goal_reward` for replay-buffer transforms."""
-
-    def __init__(self, distance_scale: float = 40.0, success_reward: float = 10.0, noop_reward: float = -1.0):
-        self.distance_scale = distance_scale
-        self.success_reward = success_reward
-        self.noop_reward = noop_reward
-
-    def __call__(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        return goal_reward(
-            tensordict.get("achieved_goal"),
-            tensordict.get(("next", "achieved_goal")),
-            tensordict.get("desired_goal"),
-            distance_scale=self.distance_scale,
-            success_reward=self.success_reward,
-            noop_reward=self.noop_reward,
-        )

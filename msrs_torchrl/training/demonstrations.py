@@ -1,6 +1,6 @@
 """Demonstrations from the exact planner (the paper's proposed future work).
 
-:class:`PlannerPolicy` is a TensorDict policy that plays :func:`msrs_torchrl.shortest_path`'s
+:class:`PlannerPolicy` is a TensorDict policy that plays :func:`msrs_torchrl.planning.shortest_path`'s
 plans in any batched :class:`msrs_torchrl.MSRSEnv`, so TorchRL's ``Collector`` records
 planner episodes in exactly the layout of the agent's own data (observations, masks,
 rewards, done flags, trajectory ids). :func:`collect_demonstrations` does that for one
@@ -20,7 +20,7 @@ from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType
 
 from msrs_torchrl import lattice
-from msrs_torchrl.planner import shortest_path
+from msrs_torchrl.planning import shortest_path
 
 __all__ = ["PlannerPolicy", "collect_demonstrations", "behaviour_cloning_loss"]
 

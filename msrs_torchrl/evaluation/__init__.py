@@ -1,0 +1,30 @@
+"""Evaluation of trained policies.
+
+* :mod:`.rollout` -- :func:`run_episodes` (one episode per start/goal pair, batched) and
+  :func:`replay_states`;
+* :mod:`.pairs` -- :func:`draw_pairs` and :func:`load_pairs_file`;
+* :mod:`.statistics` -- confidence intervals and per-mode summaries;
+* :mod:`.protocol` -- :func:`evaluate_policy`, the paper's test protocol next to the exact planner;
+* :mod:`.report` -- :func:`format_table`, the terminal table;
+* :mod:`.run` -- :func:`evaluate`, what ``evaluate.py`` runs (JSON and figures).
+"""
+
+from msrs_torchrl.evaluation.pairs import draw_pairs, load_pairs_file
+from msrs_torchrl.evaluation.protocol import EVALUATION_FORMAT, OptimalLengths, evaluate_policy
+from msrs_torchrl.evaluation.report import format_table
+from msrs_torchrl.evaluation.rollout import EpisodeResults, replay_states, run_episodes
+from msrs_torchrl.evaluation.statistics import t_interval, wilson_interval
+
+__all__ = [
+    "run_episodes",
+    "EpisodeResults",
+    "replay_states",
+    "draw_pairs",
+    "load_pairs_file",
+    "evaluate_policy",
+    "OptimalLengths",
+    "EVALUATION_FORMAT",
+    "format_table",
+    "wilson_interval",
+    "t_interval",
+]

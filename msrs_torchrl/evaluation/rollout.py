@@ -1,0 +1,103 @@
+"""Running a policy: one episode per (start, goal) pair, all pairs as one batch, and replaying
+a list of actions into the configurations it visits."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from msrs_torchrl import lattice
+from msrs_torchrl.envs import MSRSEnv
+
+__all__ = ["EpisodeResults", "run_episodes", "replay_states"]
+
+
+@dataclass
+class EpisodeResults:
+    """Per pair: success, steps to success (``max_steps + 1`` if none), the actions taken
+    (``-1`` after success), and ``moves``: the steps that changed the configuration (a
+    no-op, or a forbidden action ignored under ``invalid_action="noop"``, is not a move),
+    counted up to success or the step limit."""
+
+    success: torch.Tensor
+    steps: torch.Tensor
+    actions: torch.Tensor
+    moves: torch.Tensor | None = None
+
+    @property
+    def success_rate(self) -> float:
+        return float(self.success.float().mean())
+
+
+@torch.no_grad()
+def run_episodes(
+    policy,
+    starts: torch.Tensor,
+    goals: torch.Tensor,
+    max_steps: int,
+    greedy: bool = False,
+    seed: int = 0,
+    device: str = "cpu",
+    invalid_action: str = "raise",
+) -> EpisodeResults:
+    """Run one episode per (start, goal) pair, all pairs as one batch; ``starts`` and ``goals``
+    are ``(N, n, 3)``. A pair counts as a success if it matches its goal within
+    ``max_steps`` steps; its later steps are not used. ``invalid_action="noop"`` evaluates a
+    policy trained without the mask under the rules it was trained with. ``seed`` seeds
+    torch's global generator, which the sampled actions use."""
+    num = starts.shape[0]
+    n = starts.shape[-2]
+    env = MSRSEnv(num_modules=n, batch_size=(num,), max_steps=max_steps, seed=seed, invalid_action=invalid_action)
+    td = env.reset(TensorDict({"positions": starts, "desired_goal": goals}, batch_size=[num]))
+    torch.manual_seed(seed)
+    success = torch.zeros(num, dtype=torch.bool)
+    steps = torch.full((num,), max_steps + 1, dtype=torch.int64)
+    moves = torch.zeros(num, dtype=torch.int64)
+    actions = torch.full((num, max_steps), -1, dtype=torch.int64)
+    mode = ExplorationType.DETERMINISTIC if greedy else ExplorationType.RANDOM
+    with set_exploration_type(mode):
+        for t in range(max_steps):
+            active = ~success
+            previous = td["positions"]
+            td = policy(td.to(device)).to("cpu")
+            # Finished pairs take the always-valid no-op so they stay on their goal.
+            action = torch.where(active, td["action"], lattice.noop_action(n))
+            td["action"] = action
+            actions[:, t] = torch.where(active, action, -1)
+            td = env.step(td)["next"]
+            moves += ((td["positions"] != previous).flatten(1).any(-1) & active).long()
+            reached = td["terminated"].squeeze(-1) & active
+            steps[reached] = t + 1
+            success |= reached
+            if success.all():
+                break
+    return EpisodeResults(success=success, steps=steps, actions=actions, moves=moves)
+
+
+def replay_states(start, actions, invalid_action: str = "raise") -> torch.Tensor:
+    """The configurations ``(T + 1, n, 3)`` visited from ``start (n, 3)`` by global
+    ``actions`` (a list or 1-D tensor; entries ``< 0`` -- the padding of
+    :attr:`EpisodeResults.actions` -- end the replay). A forbidden action raises
+    ``ValueError`` (``invalid_action="raise"``) or leaves the configuration unchanged
+    (``"noop"``, as ``MSRSEnv`` does)."""
+    current = lattice.validate_configurations(start, torch.as_tensor(start).shape[-2], "start")
+    if current.dim() != 2:
+        raise ValueError(f"start must be one configuration (n, 3), got shape {tuple(current.shape)}")
+    n = current.shape[0]
+    states = [current]
+    for t, action in enumerate(torch.as_tensor(actions, dtype=torch.int64).reshape(-1).tolist()):
+        if action < 0:
+            break
+        if action >= lattice.num_actions(n):
+            raise ValueError(f"action {action} at step {t} is out of range [0, {lattice.num_actions(n)})")
+        if not bool(lattice.valid_action_mask(current)[action]):
+            if invalid_action == "raise":
+                raise ValueError(f"action {action} at step {t} is forbidden in the configuration {current.tolist()}")
+            states.append(current)
+            continue
+        current = lattice.apply_actions(current, torch.tensor(action))
+        states.append(current)
+    return torch.stack(states)

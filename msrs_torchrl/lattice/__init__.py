@@ -1,0 +1,68 @@
+"""The pivoting cube model on the integer lattice, batched with torch.
+
+* :mod:`~msrs_torchrl.lattice.moves`: faces, the 48 moves, action numbering, the action mask
+  (pivot, swept volume and cut-module rules), connectivity, applying actions;
+* :mod:`~msrs_torchrl.lattice.distance`: goal matching and the Hungarian-matched distance;
+* :mod:`~msrs_torchrl.lattice.shapes`: starts and goals (line, random growth, random
+  configurations, uniform over all shapes);
+* :mod:`~msrs_torchrl.lattice.validation`: checks of user-supplied configurations.
+
+Everything is importable from here: ``from msrs_torchrl import lattice; lattice.valid_action_mask(x)``.
+"""
+
+from msrs_torchrl.lattice.distance import assignment_distance, matches_goal
+from msrs_torchrl.lattice.moves import (
+    FACES,
+    MAX_MODULES,
+    MOVE_DISPLACEMENTS,
+    MOVES_PER_MODULE,
+    apply_actions,
+    cell_keys,
+    cut_modules,
+    is_connected,
+    noop_action,
+    num_actions,
+    valid_action_mask,
+    valid_move_mask,
+)
+from msrs_torchrl.lattice.shapes import (
+    GOAL_SAMPLERS,
+    START_SAMPLERS,
+    all_shapes,
+    line_configuration,
+    origin_first,
+    random_configurations,
+    random_growth_goals,
+    sample_goals,
+    sample_starts,
+    uniform_shape_goals,
+)
+from msrs_torchrl.lattice.validation import validate_configurations
+
+__all__ = [
+    "FACES",
+    "MAX_MODULES",
+    "MOVES_PER_MODULE",
+    "MOVE_DISPLACEMENTS",
+    "num_actions",
+    "noop_action",
+    "cell_keys",
+    "valid_move_mask",
+    "valid_action_mask",
+    "cut_modules",
+    "is_connected",
+    "apply_actions",
+    "matches_goal",
+    "assignment_distance",
+    "GOAL_SAMPLERS",
+    "START_SAMPLERS",
+    "origin_first",
+    "sample_goals",
+    "sample_starts",
+    "line_configuration",
+    "random_growth_goals",
+    "random_configurations",
+    "all_shapes",
+    "uniform_shape_goals",
+    "validate_configurations",
+]

@@ -1,0 +1,164 @@
+"""Starts and goals: the paper's line, random growth, random labelled configurations, and
+uniform draws over every shape."""
+
+from __future__ import annotations
+
+import functools
+
+import torch
+
+from msrs_torchrl.lattice.distance import matches_goal
+from msrs_torchrl.lattice.moves import _KEY_BASE, _KEY_OFFSET, FACES, cell_keys
+
+#: Goal distributions: the paper's random growth, or uniform over every shape.
+GOAL_SAMPLERS = ("growth", "uniform")
+#: Start distributions: the paper's line, or random labelled configurations.
+START_SAMPLERS = ("line", "random")
+
+
+def origin_first(cells: torch.Tensor) -> torch.Tensor:
+    """The cells ``(*batch, n, 3)`` reordered so that the origin comes first (others keep
+    their order): a goal set that contains the origin then doubles as a configuration."""
+    order = (cells.abs().sum(-1) != 0).long().argsort(dim=-1, stable=True)
+    return cells.gather(-2, order[..., None].expand(*order.shape, 3))
+
+
+def sample_goals(
+    sampler: str, num_modules: int, count: int, generator: torch.Generator | None = None, avoid=None
+) -> torch.Tensor:
+    """``count`` goals from ``sampler`` (one of :data:`GOAL_SAMPLERS`), none matching ``avoid``."""
+    if sampler not in GOAL_SAMPLERS:
+        raise ValueError(f"goal sampler must be one of {GOAL_SAMPLERS}, got {sampler!r}")
+    draw = random_growth_goals if sampler == "growth" else uniform_shape_goals
+    return draw(num_modules, count, generator=generator, avoid=avoid)
+
+
+def sample_starts(
+    sampler: str, num_modules: int, count: int, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """``count`` start configurations from ``sampler`` (one of :data:`START_SAMPLERS`)."""
+    if sampler not in START_SAMPLERS:
+        raise ValueError(f"start sampler must be one of {START_SAMPLERS}, got {sampler!r}")
+    if sampler == "random":
+        return random_configurations(num_modules, count, generator=generator)
+    return line_configuration(num_modules).expand(count, -1, -1).clone()
+
+
+def line_configuration(num_modules: int) -> torch.Tensor:
+    """The paper's start: a straight line along y, ``0, 1, ..., k, -1, ..., -(n - 1 - k)``, k = n // 2."""
+    k = num_modules // 2
+    ys = [0] + list(range(1, k + 1)) + [-i for i in range(1, num_modules - k)]
+    cells = torch.zeros(num_modules, 3, dtype=torch.int64)
+    cells[:, 1] = torch.tensor(ys)
+    return cells
+
+
+def random_growth_goals(
+    num_modules: int,
+    batch: int,
+    generator: torch.Generator | None = None,
+    avoid: torch.Tensor | None = None,
+    device: torch.device | str = "cpu",
+) -> torch.Tensor:
+    """The paper's goal generator, batched: grow from the origin by picking an existing cell
+    uniformly and a face uniformly, adding the neighbour if it is new, until n cells.
+
+    Goals that match ``avoid`` (``(n, 3)`` or ``(batch, n, 3)``, e.g. the start) are redrawn.
+    Returns ``(batch, n, 3)`` with the origin first.
+    """
+    gen_device = generator.device if generator is not None else torch.device("cpu")
+    cells = torch.zeros(batch, num_modules, 3, dtype=torch.int64, device=gen_device)
+    count = torch.ones(batch, dtype=torch.int64, device=gen_device)
+    faces = FACES.to(gen_device)
+    slots = torch.arange(num_modules, device=gen_device)
+    rows = torch.arange(batch, device=gen_device)
+    todo = torch.ones(batch, dtype=torch.bool, device=gen_device)
+    while True:
+        growing = todo & (count < num_modules)
+        if not growing.any():
+            if avoid is None:
+                break
+            again = matches_goal(cells, avoid.to(gen_device).expand_as(cells)) & todo
+            todo = again
+            if not again.any():
+                break
+            cells[again] = 0
+            count[again] = 1
+            continue
+        pick = (torch.rand(batch, generator=generator, device=gen_device) * count).long()
+        face = torch.randint(6, (batch,), generator=generator, device=gen_device)
+        candidate = cells[rows, pick] + faces[face]
+        present = ((cells == candidate[:, None, :]).all(-1) & (slots < count[:, None])).any(-1)
+        add = growing & ~present
+        target = count.clamp(max=num_modules - 1)
+        cells[rows[add], target[add]] = candidate[add]
+        count = count + add.long()
+    return cells.to(device)
+
+
+def random_configurations(
+    num_modules: int,
+    batch: int,
+    generator: torch.Generator | None = None,
+    device: torch.device | str = "cpu",
+) -> torch.Tensor:
+    """Random labelled configurations: a random-growth shape with modules labelled in a random
+    order, re-centred on module 0."""
+    shapes = random_growth_goals(num_modules, batch, generator=generator)
+    order = torch.rand(batch, num_modules, generator=generator, device=shapes.device).argsort(-1)
+    labelled = shapes.gather(1, order[..., None].expand(-1, -1, 3))
+    return (labelled - labelled[:, :1]).to(device)
+
+
+@functools.lru_cache(maxsize=8)
+def all_shapes(num_modules: int) -> torch.Tensor:
+    """Every set of ``n`` face-connected cells that contains the origin, ``(count, n, 3)``.
+
+    Built level by level: every set of ``l + 1`` cells containing the origin is a set of
+    ``l`` such cells plus one face neighbour (remove a non-cut cell other than the origin),
+    so extending every set by every free neighbour and de-duplicating (rows of sorted
+    cell keys) enumerates them all. Counts: 344 for n = 4, 20,886 for n = 6 (fixed
+    polycubes times their n cells).
+    """
+    keys = cell_keys(torch.zeros(1, 1, 3, dtype=torch.int64)).reshape(1, 1)
+    face_keys = cell_keys(FACES) - cell_keys(torch.zeros(3, dtype=torch.int64))
+    for _ in range(1, num_modules):
+        neighbours = (keys[:, :, None] + face_keys).reshape(keys.shape[0], -1)  # (M, 6l)
+        fresh = ~(neighbours[:, :, None] == keys[:, None, :]).any(-1)
+        row, col = fresh.nonzero(as_tuple=True)
+        grown = torch.cat([keys[row], neighbours[row, col][:, None]], dim=1).sort(dim=1).values
+        keys = torch.unique(grown, dim=0)
+    cells = torch.stack(
+        [
+            keys // (_KEY_BASE * _KEY_BASE) - _KEY_OFFSET,
+            keys // _KEY_BASE % _KEY_BASE - _KEY_OFFSET,
+            keys % _KEY_BASE - _KEY_OFFSET,
+        ],
+        dim=-1,
+    )
+    return origin_first(cells)  # so that a shape doubles as a labelled configuration
+
+
+def uniform_shape_goals(
+    num_modules: int,
+    batch: int,
+    generator: torch.Generator | None = None,
+    avoid: torch.Tensor | None = None,
+    device: torch.device | str = "cpu",
+) -> torch.Tensor:
+    """Goals drawn uniformly over :func:`all_shapes` (every cell set containing the origin);
+    goals matching ``avoid`` are redrawn."""
+    shapes = all_shapes(num_modules)
+    gen_device = generator.device if generator is not None else torch.device("cpu")
+    goals = shapes[torch.randint(len(shapes), (batch,), generator=generator, device=gen_device).cpu()]
+    if avoid is not None:
+        avoid = avoid.cpu().expand_as(goals)
+        bad = matches_goal(goals, avoid)
+        while bad.any():
+            redraw = torch.randint(len(shapes), (int(bad.sum()),), generator=generator, device=gen_device)
+            goals[bad] = shapes[redraw.cpu()]
+            bad = matches_goal(goals, avoid)
+    return goals.to(device)
+
+
+# --------------------------------------------------------------------------- validation

@@ -1,0 +1,10 @@
+"""Networks: the paper's goal-conditioned MLP and the TorchRL actor and Q heads on it.
+
+Used by training (``msrs_torchrl.training``) and by loading a trained policy
+(``msrs_torchrl.checkpoint.load_policy``), so neither depends on the other.
+"""
+
+from msrs_torchrl.networks.heads import NEG_INF, actor_network, make_actor, make_qvalue
+from msrs_torchrl.networks.mlp import GoalConditionedMLP, feature_size, goal_features
+
+__all__ = ["GoalConditionedMLP", "goal_features", "feature_size", "make_actor", "make_qvalue", "actor_network", "NEG_INF"]

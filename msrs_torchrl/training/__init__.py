@@ -1,0 +1,51 @@
+"""Learning: goal-conditioned discrete SAC with hindsight relabelling and action masking.
+
+* :mod:`.her` -- :class:`HindsightRelabel`, a HER transform for TorchRL replay buffers;
+* :mod:`.buffers` -- :func:`make_her_replay_buffer`, the one factory of relabelled slice buffers;
+* :mod:`.demonstrations` -- exact-planner play as a TensorDict policy, and behaviour cloning;
+* :mod:`.factories` -- environment, networks, loss, buffers, optimisers, collector from a config;
+* :mod:`.update` -- :class:`SACUpdate`, one gradient step;
+* :mod:`.loggers` -- TorchRL loggers that resume without duplicate epochs;
+* :mod:`.loop` -- :func:`train`, a whole run in-process.
+"""
+
+from msrs_torchrl.training.buffers import ROW_KEY, make_her_replay_buffer, tag_rows
+from msrs_torchrl.training.demonstrations import (
+    PlannerPolicy,
+    behaviour_cloning_loss,
+    collect_demonstrations,
+)
+from msrs_torchrl.training.factories import (
+    make_buffer,
+    make_collector,
+    make_demo_buffer,
+    make_env,
+    make_loss,
+    make_models,
+    make_optimizers,
+)
+from msrs_torchrl.training.her import STRATEGIES, HindsightRelabel
+from msrs_torchrl.training.loop import final_check, train, training_stats
+from msrs_torchrl.training.update import SACUpdate
+
+__all__ = [
+    "HindsightRelabel",
+    "STRATEGIES",
+    "make_her_replay_buffer",
+    "tag_rows",
+    "ROW_KEY",
+    "PlannerPolicy",
+    "collect_demonstrations",
+    "behaviour_cloning_loss",
+    "make_env",
+    "make_models",
+    "make_loss",
+    "make_buffer",
+    "make_demo_buffer",
+    "make_optimizers",
+    "make_collector",
+    "SACUpdate",
+    "train",
+    "final_check",
+    "training_stats",
+]

@@ -1,0 +1,77 @@
+"""One gradient step of discrete SAC (twin Q, delayed actor and alpha, soft targets), with an
+optional behaviour-cloning term on demonstrated actions."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.objectives import DiscreteSACLoss, SoftUpdate
+
+from msrs_torchrl.checkpoint import Counters
+from msrs_torchrl.training.demonstrations import behaviour_cloning_loss
+
+__all__ = ["SACUpdate", "LOGGED_LOSSES"]
+
+#: Entries of the loss output logged once per epoch.
+LOGGED_LOSSES = ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")
+
+
+class SACUpdate:
+    """``update(batch, step)``: one gradient step on ``batch`` (the ``step``-th of its epoch).
+
+    The critics step every time; the actor and alpha every ``actor_update_every``-th step of
+    an epoch (the published code's delayed policy update), and the target critics are
+    soft-updated every ``target_update_every``-th actor update. ``bc_weight > 0`` adds the
+    actor's negative log-likelihood of the actions in the last ``demo_rows`` rows of the
+    batch (the demonstrations) on actor steps. Returns the loss tensordict, with ``loss_bc``
+    when cloning ran; advances ``counters``.
+    """
+
+    def __init__(
+        self,
+        loss: DiscreteSACLoss,
+        optimizers: dict[str, torch.optim.Optimizer],
+        target_updater: SoftUpdate,
+        counters: Counters,
+        actor_update_every: int = 2,
+        target_update_every: int = 3,
+        max_grad_norm: float = 0.0,
+        bc_actor=None,
+        bc_weight: float = 0.0,
+        demo_rows: int = 0,
+    ):
+        self.loss = loss
+        self.optimizers = optimizers
+        self.target_updater = target_updater
+        self.counters = counters
+        self.actor_update_every = actor_update_every
+        self.target_update_every = target_update_every
+        self.max_grad_norm = max_grad_norm
+        self.bc_actor = bc_actor
+        self.bc_weight = bc_weight
+        self.demo_rows = demo_rows
+
+    def __call__(self, batch: TensorDictBase, step: int) -> TensorDictBase:
+        losses = self.loss(batch)
+        update_actor = step % self.actor_update_every == 0
+        total = losses["loss_qvalue"]
+        if update_actor:
+            total = total + losses["loss_actor"] + losses["loss_alpha"]
+            if self.bc_weight:
+                loss_bc = behaviour_cloning_loss(self.bc_actor, batch[-self.demo_rows:])
+                total = total + self.bc_weight * loss_bc
+                losses.set("loss_bc", loss_bc)
+        for opt in self.optimizers.values():
+            opt.zero_grad(set_to_none=True)
+        total.backward()
+        if self.max_grad_norm:
+            torch.nn.utils.clip_grad_norm_(self.loss.parameters(), self.max_grad_norm)
+        self.optimizers["critic"].step()
+        self.counters.gradient_steps += 1
+        if update_actor:
+            self.optimizers["actor"].step()
+            self.optimizers["alpha"].step()
+            self.counters.actor_updates += 1
+            if self.counters.actor_updates % self.target_update_every == 0:
+                self.target_updater.step()
+        return losses
