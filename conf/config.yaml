@@ -47,6 +47,7 @@ optim:
   critic_lr: 9.0e-4       # Adam learning rate of the twin Q networks
   alpha_lr: 3.0e-4        # Adam learning rate of log alpha
   max_grad_norm: 0.0      # gradient-norm clipping (0: none)
+  fused: true             # torch's fused Adam kernels (faster; same math up to float rounding)
 
 buffer:
   size: 20000000          # replay capacity in transitions (capped at the run's total frames)

@@ -63,10 +63,22 @@ __version__ = "0.1.0"
 
 
 def _register_gymnasium() -> None:
+    """``msrs_torchrl/MSRS-v0`` (the plain view) and ``msrs_torchrl/MSRSGoal-v0`` (the GoalEnv
+    view, for SB3's HerReplayBuffer), each with a vector entry point backed by one batched
+    ``MSRSEnv``; keyword arguments in :mod:`msrs_torchrl.envs.gymnasium_env`."""
     import gymnasium
 
-    if "msrs_torchrl/MSRS-v0" not in gymnasium.registry:
-        gymnasium.register(id="msrs_torchrl/MSRS-v0", entry_point="msrs_torchrl.envs.gymnasium_env:MSRSGymEnv")
+    views = {
+        "msrs_torchrl/MSRS-v0": ("MSRSGymEnv", "MSRSVectorEnv"),
+        "msrs_torchrl/MSRSGoal-v0": ("MSRSGoalEnv", "MSRSGoalVectorEnv"),
+    }
+    for env_id, (single, vector) in views.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                id=env_id,
+                entry_point=f"msrs_torchrl.envs.gymnasium_env:{single}",
+                vector_entry_point=f"msrs_torchrl.envs.gymnasium_vector:{vector}",
+            )
 
 
 _register_gymnasium()

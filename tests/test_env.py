@@ -253,6 +253,18 @@ def test_seeding_reproduces_goals_and_rollouts():
     assert torch.equal(random_start["positions"], again["positions"])
 
 
+def test_rng_state_round_trip_continues_the_draws():
+    env = MSRSEnv(5, batch_size=(8,), start="random", episodes_per_goal=1, seed=3)
+    env.reset()
+    state = env.get_rng_state()
+    expected = env.reset()
+    other = MSRSEnv(5, batch_size=(8,), start="random", episodes_per_goal=1, seed=99)
+    other.set_rng_state(state)
+    got = other.reset()
+    assert torch.equal(got["positions"], expected["positions"])
+    assert torch.equal(got["desired_goal"], expected["desired_goal"])
+
+
 # --------------------------------------------------------------------------- invalid actions
 
 

@@ -11,6 +11,10 @@ from torchrl.envs import EnvBase
 
 from msrs_torchrl import lattice
 from msrs_torchrl.envs.reward import GoalReward, shaped_reward
+from msrs_torchrl.lattice import reference
+from msrs_torchrl.lattice.distance import batch_last_costs, subset_dp_distance
+from msrs_torchrl.lattice.moves import table_action_mask
+from msrs_torchrl.lattice.tables import MAX_TABLE_SPAN
 
 __all__ = ["MSRSEnv", "START_MODES", "INVALID_ACTION_MODES", "DEFAULT_MAX_STEPS", "default_max_steps", "invalid_action_mode"]
 
@@ -59,6 +63,10 @@ class MSRSEnv(EnvBase):
             environments and actions) or ``"noop"`` (it leaves the configuration
             unchanged and earns the no-op reward: the paper's ablation without a mask).
         seed: seed of the environment's ``torch.Generator``.
+        reference_lattice: step with the reference lattice (matmul mask, batch-first
+            distance, goal matching by sorting) and recompute every reset's mask: the
+            slower path, kept so that tests and ``benchmarks/env_throughput.py`` can compare.
+            Both paths give identical rollouts for the same seed.
 
     The environment is stateful: it keeps each environment's configuration, goal and
     step count, so ``step`` reads only ``action`` from its input. ``reset(td)`` with
@@ -85,6 +93,7 @@ class MSRSEnv(EnvBase):
         invalid_action: str = "raise",
         device: torch.device | str | None = None,
         seed: int | None = None,
+        reference_lattice: bool = False,
     ):
         if isinstance(num_modules, bool) or not isinstance(num_modules, int):
             raise TypeError(f"num_modules must be an int, got {num_modules!r}")
@@ -126,6 +135,10 @@ class MSRSEnv(EnvBase):
             raise ValueError(f'start_positions is only used with start="given", not start={start!r}')
         else:
             self.start_positions = lattice.line_configuration(num_modules)
+        self.reference_lattice = bool(reference_lattice)
+        # Connected configurations in module 0's frame stay within n - 1 of the origin, so the
+        # tables' span is known and no step needs to look at the coordinates to pick it.
+        self._span = max(num_modules - 1, 1)
         self._make_specs()
         self._num_envs = batch_size.numel()
         flat = (self._num_envs,)
@@ -136,8 +149,34 @@ class MSRSEnv(EnvBase):
         self._steps = torch.zeros(flat, dtype=torch.int64, device=self.device)
         self._episodes_on_goal = torch.full(flat, episodes_per_goal, dtype=torch.int64, device=self.device)
         self._mask = torch.zeros(*flat, self.num_actions, dtype=torch.bool, device=self.device)
+        # Every line / given start has the same mask: compute it once.
+        self._start_mask = None if start == "random" else self._action_mask(self.start_positions.to(self.device)[None])[0]
         self._generator = torch.Generator()
         self._set_seed(seed)
+
+    # ------------------------------------------------------------------ lattice
+
+    def _action_mask(self, positions: torch.Tensor) -> torch.Tensor:
+        """Masks ``(B, 48 n + 1)`` of configurations ``(B, n, 3)``."""
+        if self.reference_lattice:
+            return reference.reference_valid_action_mask(positions)
+        if self._span <= MAX_TABLE_SPAN:
+            return table_action_mask(positions, self._span)
+        return lattice.valid_action_mask(positions)
+
+    def _goal_distance(self, positions: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
+        """Hungarian distances ``(B,)`` float32 of configurations to goals, both ``(B, n, 3)``."""
+        if self.reference_lattice:
+            return reference.reference_assignment_distance(positions, goals)
+        if self.num_modules <= reference.DP_MAX_MODULES:
+            return subset_dp_distance(batch_last_costs(positions, goals, torch.float32, self._span))
+        return lattice.assignment_distance(positions, goals)
+
+    def _reached(self, positions: torch.Tensor, distance: torch.Tensor) -> torch.Tensor:
+        """Success ``(B,)``: the distance is 0 exactly when the configuration matches the goal."""
+        if self.reference_lattice:
+            return lattice.matches_goal(positions, self._goals)
+        return distance == 0
 
     # ------------------------------------------------------------------ specs
 
@@ -242,9 +281,12 @@ class MSRSEnv(EnvBase):
             self._episodes_on_goal[idx] += 1
             self._positions[idx] = starts
             self._goals[idx] = goals
-            self._distance[idx] = lattice.assignment_distance(starts, goals)
+            self._distance[idx] = self._goal_distance(starts, goals)
             self._steps[idx] = 0
-            self._mask[idx] = lattice.valid_action_mask(starts)
+            if given_positions is None and self._start_mask is not None and not self.reference_lattice:
+                self._mask[idx] = self._start_mask
+            else:
+                self._mask[idx] = self._action_mask(starts)
         false = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
         return self._observation(done=false, terminated=false.clone(), truncated=false.clone())
 
@@ -286,8 +328,8 @@ class MSRSEnv(EnvBase):
             action = torch.where(allowed, action, lattice.noop_action(self.num_modules))
         previous = self._positions
         positions = lattice.apply_actions(previous, action)
-        success = lattice.matches_goal(positions, self._goals)
-        distance = lattice.assignment_distance(positions, self._goals)
+        distance = self._goal_distance(positions, self._goals)
+        success = self._reached(positions, distance)
         unchanged = action == lattice.noop_action(self.num_modules)
         # D(s, g) is cached from the previous step, so a step computes one distance.
         reward = shaped_reward(
@@ -296,7 +338,7 @@ class MSRSEnv(EnvBase):
         self._positions = positions
         self._distance = distance
         self._steps += 1
-        self._mask = lattice.valid_action_mask(positions)
+        self._mask = self._action_mask(positions)
         truncated = (self._steps >= self.max_steps) & ~success
         shape = (*self.batch_size, 1)
         terminated = success.reshape(shape)

@@ -1,8 +1,13 @@
 """The pivoting cube model on the integer lattice, batched with torch.
 
-* :mod:`~msrs_torchrl.lattice.moves`: faces, the 48 moves, action numbering, the action mask
-  (pivot, swept volume and cut-module rules), connectivity, applying actions;
-* :mod:`~msrs_torchrl.lattice.distance`: goal matching and the Hungarian-matched distance;
+* :mod:`~msrs_torchrl.lattice.geometry`: faces, the 48 moves' cells, action numbering, cell keys;
+* :mod:`~msrs_torchrl.lattice.moves`: the action mask (pivot, swept volume and cut-module
+  rules, table-driven), connectivity, applying actions;
+* :mod:`~msrs_torchrl.lattice.distance`: goal matching and the Hungarian-matched distance
+  (a batch-last subset dynamic programme);
+* :mod:`~msrs_torchrl.lattice.tables`: the lookup tables behind the mask and the distance;
+* :mod:`~msrs_torchrl.lattice.reference`: the direct implementation the tables are tested
+  against and fall back to (matmul mask, hop-based cut modules, batch-first programme);
 * :mod:`~msrs_torchrl.lattice.shapes`: starts and goals (line, random growth, random
   configurations, uniform over all shapes);
 * :mod:`~msrs_torchrl.lattice.validation`: checks of user-supplied configurations.

@@ -2,11 +2,19 @@
 
 from __future__ import annotations
 
-import functools
-
 import torch
 
-from msrs_torchrl.lattice.moves import _flatten_batch, cell_keys
+from msrs_torchrl.lattice.geometry import cell_keys, flatten_batch
+from msrs_torchrl.lattice.reference import DP_MAX_MODULES, scipy_assignment_distance
+from msrs_torchrl.lattice.tables import (
+    MAX_TABLE_SPAN,
+    coordinate_span,
+    distance_table,
+    span_keys,
+    subset_dp_tables_on,
+)
+
+__all__ = ["matches_goal", "assignment_distance", "batch_last_costs", "subset_dp_distance"]
 
 
 def matches_goal(positions: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
@@ -16,22 +24,39 @@ def matches_goal(positions: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
     return (a == b).all(-1)
 
 
-# Above this many modules the subset dynamic programme (2^n states) is replaced by scipy.
-_DP_MAX_MODULES = 12
+def batch_last_costs(
+    flat_p: torch.Tensor, flat_g: torch.Tensor, dtype: torch.dtype, span: int | None = None
+) -> torch.Tensor:
+    """``cost[i, j, b] = |p[b, i] - g[b, j]|`` ``(n, n, B)`` for ``(B, n, 3)`` cells within
+    ``span`` (found from the data when None): a key difference and one gather of the lengths
+    table, or the direct formula beyond ``MAX_TABLE_SPAN``. Bit-equal to the reference's costs."""
+    if span is None:
+        span = coordinate_span(flat_p.shape[1], flat_p, flat_g)
+    if span > MAX_TABLE_SPAN:
+        diff = flat_p.transpose(0, 1)[:, None] - flat_g.transpose(0, 1)[None, :]  # (n, n, B, 3)
+        return diff.to(dtype).pow(2).sum(-1).sqrt()
+    lengths, centre = distance_table(span, dtype, flat_p.device)
+    keys_p = (span_keys(flat_p, span) + centre).transpose(0, 1)  # (n, B)
+    keys_g = span_keys(flat_g, span).transpose(0, 1)
+    return lengths[keys_p[:, None, :] - keys_g[None, :, :]]
 
 
-@functools.cache
-def _subset_dp_tables(n: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """Per level l = 1..n, for every l-subset S of goal cells (in a fixed order) and every
-    cell j in S: the position of S without j in level l - 1's order, and j."""
-    levels, position = [], {0: 0}
-    for level in range(1, n + 1):
-        masks = [m for m in range(1 << n) if bin(m).count("1") == level]
-        cells = [[j for j in range(n) if m >> j & 1] for m in masks]
-        previous = torch.tensor([[position[m & ~(1 << j)] for j in js] for m, js in zip(masks, cells)])
-        levels.append((previous.flatten(), torch.tensor(cells).flatten()))
-        position = {m: i for i, m in enumerate(masks)}
-    return levels
+def subset_dp_distance(cost: torch.Tensor) -> torch.Tensor:
+    """Minimum assignment cost ``(B,)`` of batch-last costs ``(n, n, B)``, ``n <= 12``.
+
+    The reference's dynamic programme with the batch last, so that every gather copies
+    whole rows of ``B`` values: level l assigns module l - 1 to one cell j of each l-subset
+    S, ``best_l[S] = min over j in S of best_{l-1}[S - j] + cost[l - 1, j]``. The same
+    additions in the same order as the reference, hence bit-equal results.
+    """
+    n, _, B = cost.shape
+    tables = subset_dp_tables_on(n, cost.device)
+    best = cost[0]  # level 1: the singletons {j} in order j = 0 .. n - 1
+    for level in range(1, n):
+        previous, cell = tables[level]
+        candidates = best.index_select(0, previous) + cost[level].index_select(0, cell)
+        best = candidates.view(previous.numel() // (level + 1), level + 1, B).amin(1)
+    return best[0]
 
 
 def assignment_distance(
@@ -41,28 +66,13 @@ def assignment_distance(
 
     ``positions (*batch, n, 3)``, ``goals`` of the same shape or one ``(n, 3)``. Exact for
     every batch element: for ``n <= 12`` a batched dynamic programme over subsets of goal
-    cells (``O(n 2^n)`` per configuration, one gather and one min per module) runs in
+    cells (``O(n 2^n)`` per configuration, batch last, costs from a lengths table) runs in
     torch; above that scipy's ``linear_sum_assignment`` solves each configuration.
     """
     n = positions.shape[-2]
-    flat_p, batch_shape = _flatten_batch(positions)
+    flat_p, batch_shape = flatten_batch(positions)
     flat_g = goals.expand(*batch_shape, n, 3).reshape(-1, n, 3)
-    cost = (flat_p[:, :, None, :] - flat_g[:, None, :, :]).to(dtype).pow(2).sum(-1).sqrt()
-    if n > _DP_MAX_MODULES:
-        from scipy.optimize import linear_sum_assignment
-
-        c = cost.cpu().numpy()
-        out = [c[b][linear_sum_assignment(c[b])].sum() for b in range(c.shape[0])]
-        return torch.tensor(out, dtype=dtype, device=positions.device).reshape(batch_shape)
-    B = cost.shape[0]
-    best = torch.zeros(B, 1, dtype=dtype, device=cost.device)
-    # Level l assigns module l - 1 to one cell j of each l-subset S: best_l[S] = min over
-    # j in S of best_{l-1}[S - j] + cost[l - 1, j].
-    for level, (previous, cell) in enumerate(_subset_dp_tables(n)):
-        previous, cell = previous.to(cost.device), cell.to(cost.device)
-        candidates = best[:, previous] + cost[:, level, cell]
-        best = candidates.view(B, -1, level + 1).amin(-1)
-    return best[:, 0].reshape(batch_shape)
-
-
-# --------------------------------------------------------------------------- starts and goals
+    if n > DP_MAX_MODULES:
+        cost = (flat_p[:, :, None, :] - flat_g[:, None, :, :]).to(dtype).pow(2).sum(-1).sqrt()
+        return scipy_assignment_distance(cost).to(positions.device).reshape(batch_shape)
+    return subset_dp_distance(batch_last_costs(flat_p, flat_g, dtype)).reshape(batch_shape)

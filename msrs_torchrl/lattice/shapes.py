@@ -8,7 +8,7 @@ import functools
 import torch
 
 from msrs_torchrl.lattice.distance import matches_goal
-from msrs_torchrl.lattice.moves import _KEY_BASE, _KEY_OFFSET, FACES, cell_keys
+from msrs_torchrl.lattice.geometry import FACES, KEY_BASE, KEY_OFFSET, cell_keys
 
 #: Goal distributions: the paper's random growth, or uniform over every shape.
 GOAL_SAMPLERS = ("growth", "uniform")
@@ -130,9 +130,9 @@ def all_shapes(num_modules: int) -> torch.Tensor:
         keys = torch.unique(grown, dim=0)
     cells = torch.stack(
         [
-            keys // (_KEY_BASE * _KEY_BASE) - _KEY_OFFSET,
-            keys // _KEY_BASE % _KEY_BASE - _KEY_OFFSET,
-            keys % _KEY_BASE - _KEY_OFFSET,
+            keys // (KEY_BASE * KEY_BASE) - KEY_OFFSET,
+            keys // KEY_BASE % KEY_BASE - KEY_OFFSET,
+            keys % KEY_BASE - KEY_OFFSET,
         ],
         dim=-1,
     )

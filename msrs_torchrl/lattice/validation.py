@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import torch
 
-from msrs_torchrl.lattice.moves import MAX_MODULES, cell_keys, is_connected
+from msrs_torchrl.lattice.geometry import MAX_MODULES, cell_keys
+from msrs_torchrl.lattice.moves import is_connected
 
 
 def validate_configurations(

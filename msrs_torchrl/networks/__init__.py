@@ -4,7 +4,8 @@ Used by training (``msrs_torchrl.training``) and by loading a trained policy
 (``msrs_torchrl.checkpoint.load_policy``), so neither depends on the other.
 """
 
+from msrs_torchrl.networks.distributions import LOG_PROB_FLOOR, MaskedCategorical
 from msrs_torchrl.networks.heads import NEG_INF, actor_network, make_actor, make_qvalue
 from msrs_torchrl.networks.mlp import GoalConditionedMLP, feature_size, goal_features
 
-__all__ = ["GoalConditionedMLP", "goal_features", "feature_size", "make_actor", "make_qvalue", "actor_network", "NEG_INF"]
+__all__ = ["MaskedCategorical", "LOG_PROB_FLOOR", "GoalConditionedMLP", "goal_features", "feature_size", "make_actor", "make_qvalue", "actor_network", "NEG_INF"]

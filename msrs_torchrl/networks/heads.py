@@ -6,15 +6,16 @@ from __future__ import annotations
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
-from torchrl.modules import MaskedCategorical, ProbabilisticActor
+from torchrl.modules import ProbabilisticActor
 
+from msrs_torchrl.networks.distributions import MaskedCategorical
 from msrs_torchrl.networks.mlp import GoalConditionedMLP
 
 __all__ = ["make_actor", "make_qvalue", "actor_network", "NEG_INF"]
 
-#: Logit given to masked actions. With the default ``-inf``, ``DiscreteSACLoss`` in
-#: torchrl 0.14 returns NaN actor and alpha losses (0 * -inf); -1e9 keeps every loss finite
-#: and still gives masked actions probability 0.
+#: Logit given to masked actions before normalisation. With ``-inf``, ``DiscreteSACLoss`` in
+#: torchrl 0.14 returns NaN actor and alpha losses (0 * -inf); -1e9 keeps every loss finite and
+#: still gives masked actions probability 0 (see :mod:`msrs_torchrl.networks.distributions`).
 NEG_INF = -1e9
 
 

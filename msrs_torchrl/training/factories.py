@@ -14,13 +14,14 @@ from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import ActionMask, Compose, RewardSum, TransformedEnv
 from torchrl.envs.utils import ExplorationType
-from torchrl.objectives import DiscreteSACLoss, SoftUpdate
+from torchrl.objectives import SoftUpdate
 
 from msrs_torchrl.config import demo_batch_size
 from msrs_torchrl.envs import MSRSEnv, invalid_action_mode
 from msrs_torchrl.networks import actor_network, make_actor, make_qvalue
 from msrs_torchrl.training.buffers import ROW_KEY, make_her_replay_buffer, tag_rows
 from msrs_torchrl.training.demonstrations import collect_demonstrations
+from msrs_torchrl.training.sac_loss import LeanDiscreteSACLoss
 
 __all__ = [
     "make_env",
@@ -75,7 +76,7 @@ def make_models(cfg: DictConfig, action_spec, device: str = "cpu"):
 
 
 def make_loss(cfg: DictConfig, loss_actor, qvalue, num_actions: int, device: str = "cpu"):
-    loss = DiscreteSACLoss(
+    loss = LeanDiscreteSACLoss(
         actor_network=loss_actor,
         qvalue_network=qvalue,
         action_space="categorical",
@@ -152,11 +153,14 @@ def make_demo_buffer(cfg: DictConfig, reward_fn, seed: int) -> tuple[TensorDictR
     return buffer, stats
 
 
-def make_optimizers(cfg: DictConfig, loss: DiscreteSACLoss) -> dict[str, torch.optim.Optimizer]:
+def make_optimizers(cfg: DictConfig, loss: LeanDiscreteSACLoss) -> dict[str, torch.optim.Optimizer]:
+    """Adam for the actor, the twin critics and log alpha; ``optim.fused``: torch's fused
+    kernels (one kernel per step instead of one per tensor; same math, float rounding aside)."""
+    fused = bool(cfg.optim.fused)
     return {
-        "actor": torch.optim.Adam(list(loss.actor_network_params.flatten_keys().values()), lr=cfg.optim.actor_lr),
-        "critic": torch.optim.Adam(list(loss.qvalue_network_params.flatten_keys().values()), lr=cfg.optim.critic_lr),
-        "alpha": torch.optim.Adam([loss.log_alpha], lr=cfg.optim.alpha_lr),
+        "actor": torch.optim.Adam(list(loss.actor_network_params.flatten_keys().values()), lr=cfg.optim.actor_lr, fused=fused),
+        "critic": torch.optim.Adam(list(loss.qvalue_network_params.flatten_keys().values()), lr=cfg.optim.critic_lr, fused=fused),
+        "alpha": torch.optim.Adam([loss.log_alpha], lr=cfg.optim.alpha_lr, fused=fused),
     }
 
 

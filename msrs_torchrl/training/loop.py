@@ -103,7 +103,7 @@ def train(cfg: DictConfig, run_dir: Path, resume_state: dict | None = None) -> d
         counters.frames += data.numel()
         metrics = training_stats(data)
         train_began = time.perf_counter()
-        loss_bc = None
+        last = {}  # the latest value of each logged loss (the actor's come from actor steps)
         for step in range(cfg.gradient_steps_per_epoch):
             batch = buffer.sample()
             if demo_buffer is not None:
@@ -111,15 +111,13 @@ def train(cfg: DictConfig, run_dir: Path, resume_state: dict | None = None) -> d
                 # The agent's batches also hold its logits; keep the keys both share.
                 batch = torch.cat([batch.select(*demos.keys(True, True)), demos])
             losses = update(batch.to(device), step)
-            loss_bc = losses.get("loss_bc", loss_bc)
+            last.update({key: losses[key] for key in (*LOGGED_LOSSES, "loss_bc") if key in losses.keys()})
         train_time = time.perf_counter() - train_began
         counters.epoch += 1
         counters.wall_time = start_wall + time.perf_counter() - began
         if cfg.gradient_steps_per_epoch:
-            metrics.update({key: float(losses[key].detach()) for key in LOGGED_LOSSES})
+            metrics.update({key: float(value.detach()) for key, value in last.items()})
             metrics["gradient_steps_per_s"] = cfg.gradient_steps_per_epoch / max(train_time, 1e-9)
-            if loss_bc is not None:
-                metrics["loss_bc"] = float(loss_bc.detach())
         metrics["env_steps_per_s"] = data.numel() / max(collect_time, 1e-9)
         metrics["frames"] = float(counters.frames)
         if logger is not None:

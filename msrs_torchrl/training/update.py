@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.objectives import DiscreteSACLoss, SoftUpdate
+from torchrl.objectives import SoftUpdate
 
 from msrs_torchrl.checkpoint import Counters
 from msrs_torchrl.training.demonstrations import behaviour_cloning_loss
+from msrs_torchrl.training.sac_loss import LeanDiscreteSACLoss
 
 __all__ = ["SACUpdate", "LOGGED_LOSSES"]
 
@@ -23,13 +24,13 @@ class SACUpdate:
     an epoch (the published code's delayed policy update), and the target critics are
     soft-updated every ``target_update_every``-th actor update. ``bc_weight > 0`` adds the
     actor's negative log-likelihood of the actions in the last ``demo_rows`` rows of the
-    batch (the demonstrations) on actor steps. Returns the loss tensordict, with ``loss_bc``
-    when cloning ran; advances ``counters``.
+    batch (the demonstrations) on actor steps. Returns the loss tensordict (the actor's
+    entries and ``loss_bc`` on actor steps only); advances ``counters``.
     """
 
     def __init__(
         self,
-        loss: DiscreteSACLoss,
+        loss: LeanDiscreteSACLoss,
         optimizers: dict[str, torch.optim.Optimizer],
         target_updater: SoftUpdate,
         counters: Counters,
@@ -52,8 +53,8 @@ class SACUpdate:
         self.demo_rows = demo_rows
 
     def __call__(self, batch: TensorDictBase, step: int) -> TensorDictBase:
-        losses = self.loss(batch)
         update_actor = step % self.actor_update_every == 0
+        losses = self.loss(batch, actor_step=update_actor)  # the actor's losses only when it steps
         total = losses["loss_qvalue"]
         if update_actor:
             total = total + losses["loss_actor"] + losses["loss_alpha"]

@@ -1,0 +1,144 @@
+"""One gradient step and one policy call, the previous path beside today's, in the same run.
+
+    python benchmarks/update_speed.py --threads 1            # presets 4 and 6, 50 repeats
+    python benchmarks/update_speed.py --modules 6 --repeats 20
+
+For each preset it loads the trained actor of ``pretrained/modules{n}.pt`` (a trained policy's
+peaked log-probabilities are what takes torch's slow ``exp`` path), fills the preset's replay
+buffer from a collector with it, and times as medians over ``--repeats`` (the gradient step: the mean):
+
+- ``policy call``: the actor on one collector batch of the preset's ``episodes_per_epoch``
+  environments, with TorchRL's ``MaskedCategorical(neg_inf=-1e9)`` (previous) and with
+  ``msrs_torchrl.networks.MaskedCategorical`` (today: no slow ``exp``);
+- ``loss forward``: ``DiscreteSACLoss.forward`` on a sampled batch (previous: every loss on
+  every step) against ``LeanDiscreteSACLoss`` on an actor step and on a critic step;
+- ``gradient step``: sample + losses + backward + Adam + delayed actor and target updates,
+  averaged over an even number of steps (half of them actor steps): previous (TorchRL's
+  distribution and loss, Adam per tensor) against today's ``SACUpdate`` (lean loss, fused Adam).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictModule
+from torchrl.modules import MaskedCategorical as TorchRLMaskedCategorical
+from torchrl.modules import ProbabilisticActor
+from torchrl.objectives import DiscreteSACLoss, SoftUpdate
+
+from msrs_torchrl.checkpoint import Counters, load_checkpoint
+from msrs_torchrl.config import compose_config
+from msrs_torchrl.networks import NEG_INF, actor_network
+from msrs_torchrl.training import (
+    SACUpdate,
+    make_buffer,
+    make_collector,
+    make_env,
+    make_loss,
+    make_models,
+    make_optimizers,
+    tag_rows,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def time_ms(fn, repeats: int, reduce=statistics.median, warmup: int = 4) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return reduce(times) * 1e3
+
+
+def previous_path(cfg, policy, qvalue, env):
+    """The pipeline before the speed work: TorchRL's distribution, loss and per-tensor Adam."""
+    logits = TensorDictModule(actor_network(policy), in_keys=["positions", "desired_goal"], out_keys=["logits"])
+    actor = ProbabilisticActor(
+        logits, in_keys={"logits": "logits", "mask": "action_mask"}, distribution_class=TorchRLMaskedCategorical,
+        distribution_kwargs={"neg_inf": NEG_INF}, spec=env.action_spec,
+    )
+    loss = DiscreteSACLoss(
+        actor_network=actor, qvalue_network=qvalue, action_space="categorical", num_actions=env.base_env.num_actions,
+        num_qvalue_nets=2, loss_function="l2", alpha_init=math.exp(cfg.loss.init_log_alpha),
+        target_entropy_weight=cfg.loss.target_entropy_weight, delay_qvalue=True,
+    )
+    loss.make_value_estimator(gamma=cfg.loss.gamma)
+    optim_cfg = cfg.copy()
+    optim_cfg.optim.fused = False
+    return actor, loss, make_optimizers(optim_cfg, loss), SoftUpdate(loss, tau=cfg.loss.tau)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--modules", nargs="+", type=int, default=[4, 6], help="presets with a pretrained policy")
+    parser.add_argument("--repeats", type=int, default=50)
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, medians of {args.repeats} (ms)")
+    print(f"{'preset':>6} {'batch':>6} {'what':<34} {'previous':>9} {'today':>9} {'ratio':>6}")
+    for n in args.modules:
+        cfg = compose_config("config", [f"modules={n}"])
+        torch.manual_seed(0)
+        envs = cfg.collector.episodes_per_epoch
+        env = make_env(cfg, envs, seed=0)
+        policy, loss_actor, qvalue = make_models(cfg, env.action_spec)
+        actor_network(policy).load_state_dict(load_checkpoint(ROOT / "pretrained" / f"modules{n}.pt")["actor"])
+        buffer = make_buffer(cfg, env.base_env.reward_function(), 2 * envs * cfg.env.max_steps, seed=0)
+        collector = make_collector(cfg, env, policy, epochs=2)
+        for epoch, data in enumerate(collector):
+            buffer.extend(tag_rows(data, epoch).reshape(-1))
+        collector.shutdown()
+        observation = env.reset()
+
+        old_actor, old_loss, old_optimizers, old_target = previous_path(cfg, policy, qvalue, env)
+        lean, target = make_loss(cfg, loss_actor, qvalue, env.base_env.num_actions)
+        lean.load_state_dict(old_loss.state_dict())
+        update = SACUpdate(lean, make_optimizers(cfg, lean), target, Counters(),
+                           cfg.loss.actor_update_every, cfg.loss.target_update_every)
+        batch = buffer.sample()
+
+        def old_step(step=[0]):  # noqa: B006  (a counter kept across calls)
+            losses = old_loss(buffer.sample())
+            actor_step = step[0] % cfg.loss.actor_update_every == 0
+            total = losses["loss_qvalue"] + (losses["loss_actor"] + losses["loss_alpha"] if actor_step else 0)
+            for opt in old_optimizers.values():
+                opt.zero_grad(set_to_none=True)
+            total.backward()
+            old_optimizers["critic"].step()
+            if actor_step:
+                old_optimizers["actor"].step()
+                old_optimizers["alpha"].step()
+            old_target.step()
+            step[0] += 1
+
+        def new_step(step=[0]):  # noqa: B006
+            update(buffer.sample(), step[0])
+            step[0] += 1
+
+        median, mean = statistics.median, statistics.mean
+        rows = [
+            (f"policy call ({envs} envs)", lambda: old_actor(observation.clone()), lambda: policy(observation.clone()), median),
+            ("loss forward, actor step", lambda: old_loss(batch.clone()), lambda: lean(batch.clone(), actor_step=True), median),
+            ("loss forward, critic step", lambda: old_loss(batch.clone()), lambda: lean(batch.clone(), actor_step=False), median),
+            # the mean over whole pairs of steps: half of them update the actor
+            ("gradient step (sample + update)", old_step, new_step, mean),
+        ]
+        repeats = args.repeats + args.repeats % 2
+        for name, old, new, reduce in rows:
+            before, after = time_ms(old, repeats, reduce), time_ms(new, repeats, reduce)
+            print(f"{n:>6} {cfg.buffer.batch_size:>6} {name:<34} {before:>9.2f} {after:>9.2f} {before / after:>6.2f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

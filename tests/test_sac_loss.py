@@ -1,0 +1,118 @@
+"""The lean update equals TorchRL's ``DiscreteSACLoss`` with TorchRL's ``MaskedCategorical``
+(the previous path) on a fixed batch, and stays finite on masked logits of -1e9."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict.nn import TensorDictModule
+from torchrl.modules import MaskedCategorical as TorchRLMaskedCategorical
+from torchrl.modules import ProbabilisticActor
+from torchrl.objectives import DiscreteSACLoss
+
+from msrs_torchrl.config import compose_config
+from msrs_torchrl.networks import LOG_PROB_FLOOR, NEG_INF, MaskedCategorical, actor_network
+from msrs_torchrl.training import (
+    make_buffer,
+    make_collector,
+    make_env,
+    make_loss,
+    make_models,
+    tag_rows,
+)
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    cfg = compose_config("config", ["modules=3", "collector.episodes_per_epoch=16", "network.hidden_sizes=[32,32]",
+                                    "buffer.batch_size=64", "buffer.slice_len=8"])
+    torch.manual_seed(0)
+    env = make_env(cfg, 16, seed=0)
+    policy, loss_actor, qvalue = make_models(cfg, env.action_spec)
+    lean, _ = make_loss(cfg, loss_actor, qvalue, env.base_env.num_actions)
+    buffer = make_buffer(cfg, env.base_env.reward_function(), 2 * 16 * 10, seed=0)
+    collector = make_collector(cfg, env, policy, epochs=2)
+    for epoch, data in enumerate(collector):
+        buffer.extend(tag_rows(data, epoch).reshape(-1))
+    collector.shutdown()
+    # The previous path: TorchRL's masked distribution and loss over the same network.
+    logits = TensorDictModule(actor_network(policy), in_keys=["positions", "desired_goal"], out_keys=["logits"])
+    reference_actor = ProbabilisticActor(
+        logits, in_keys={"logits": "logits", "mask": "action_mask"}, distribution_class=TorchRLMaskedCategorical,
+        distribution_kwargs={"neg_inf": NEG_INF}, spec=env.action_spec,
+    )
+    reference = DiscreteSACLoss(
+        actor_network=reference_actor, qvalue_network=qvalue, action_space="categorical",
+        num_actions=env.base_env.num_actions, num_qvalue_nets=2, loss_function="l2",
+        alpha_init=math.exp(cfg.loss.init_log_alpha), target_entropy_weight=cfg.loss.target_entropy_weight,
+        delay_qvalue=True,
+    )
+    reference.make_value_estimator(gamma=cfg.loss.gamma)
+    reference.load_state_dict(lean.state_dict())  # same critics (both copies), targets and alpha
+    return lean, reference, buffer.sample()
+
+
+def gradients(loss, total):
+    for p in loss.parameters():
+        p.grad = None
+    total.backward()
+    return [p.grad.clone() if p.grad is not None else torch.zeros_like(p) for p in loss.parameters()]
+
+
+def test_actor_step_equals_the_reference_losses_and_gradients(setup):
+    lean, reference, batch = setup
+    ours, theirs = lean(batch.clone(), actor_step=True), reference(batch.clone())
+    for key in ("loss_qvalue", "loss_actor", "loss_alpha", "alpha", "entropy"):
+        torch.testing.assert_close(ours[key], theirs[key], rtol=1e-5, atol=1e-6, msg=key)
+    ours_grad = gradients(lean, ours["loss_qvalue"] + ours["loss_actor"] + ours["loss_alpha"])
+    theirs_grad = gradients(reference, theirs["loss_qvalue"] + theirs["loss_actor"] + theirs["loss_alpha"])
+    assert len(ours_grad) == len(theirs_grad)
+    for a, b in zip(ours_grad, theirs_grad):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+
+
+def test_critic_step_computes_only_the_critic_loss(setup):
+    lean, reference, batch = setup
+    ours = lean(batch.clone(), actor_step=False)
+    assert set(ours.keys()) == {"loss_qvalue"}
+    theirs = reference(batch.clone())
+    torch.testing.assert_close(ours["loss_qvalue"], theirs["loss_qvalue"], rtol=1e-5, atol=1e-6)
+    for a, b in zip(gradients(lean, ours["loss_qvalue"]), gradients(reference, theirs["loss_qvalue"])):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+
+
+def test_finite_losses_and_gradients_on_heavily_masked_batches(setup):
+    lean, _, batch = setup
+    batch = batch.clone()
+    for key in ("action_mask", ("next", "action_mask")):
+        mask = torch.zeros_like(batch[key])
+        mask[..., -1] = True  # only the no-op is valid
+        batch[key] = mask
+    batch["action"] = torch.full_like(batch["action"], mask.shape[-1] - 1)
+    out = lean(batch, actor_step=True)
+    for key in ("loss_qvalue", "loss_actor", "loss_alpha", "entropy"):
+        assert torch.isfinite(out[key]).all(), key
+    for grad in gradients(lean, out["loss_qvalue"] + out["loss_actor"] + out["loss_alpha"]):
+        assert torch.isfinite(grad).all()
+
+
+def test_masked_categorical_probabilities_floors_and_modes():
+    logits = torch.tensor([[3.0, -200.0, 1.0, 0.5], [0.0, 0.0, 0.0, 0.0]], requires_grad=True)
+    mask = torch.tensor([[True, True, False, True], [False, False, False, True]])
+    dist = MaskedCategorical(logits, mask, neg_inf=NEG_INF)
+    assert (dist.probs[~mask] == 0).all()
+    torch.testing.assert_close(dist.probs.sum(-1), torch.ones(2))
+    assert (dist.logits >= LOG_PROB_FLOOR).all() and torch.isfinite(dist.logits).all()
+    assert dist.mode.tolist() == [0, 3] and dist.deterministic_sample.tolist() == [0, 3]
+    reference = TorchRLMaskedCategorical(logits=logits, mask=mask, neg_inf=NEG_INF)
+    torch.testing.assert_close(dist.probs, reference.probs)
+    samples = dist.sample((2000,))
+    assert mask.gather(-1, samples.T).all()  # never a masked action
+    valid = torch.tensor([0, 3])
+    torch.testing.assert_close(dist.log_prob(valid), reference.log_prob(valid))
+    (dist.probs * dist.logits).sum().backward()
+    assert torch.isfinite(logits.grad).all()
