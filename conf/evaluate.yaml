@@ -12,10 +12,12 @@ rounds: 20                # test rounds (the paper: 20)
 goals: 100                # goals per round (the paper: 100)
 max_steps: null           # step limit per episode (null: the checkpoint's env.max_steps)
 seed: 0                   # seeds the goals/starts and the sampled actions
-goal_sampler: growth      # growth: the paper's random growth; uniform: uniform over all shapes
-start: line               # line: the paper's straight line along y; random: random labelled configurations
+protocol: paper           # paper: line start, random-growth goals; general: random starts, uniform goals (start != goal)
+goal_sampler: null        # null: the protocol's; growth: the paper's random growth; uniform: uniform over all shapes
+start: null               # null: the protocol's; line: the paper's straight line along y; random: random labelled configurations
 pairs_file: null          # JSON list of {"start": [[x,y,z],...], "goal": [...]}: every round runs these pairs instead
-modes: [sampled, greedy]  # sampled: actions drawn from the policy (published code); greedy: most probable valid action
+modes: [sampled, greedy]  # sampled: drawn from the policy (published code); greedy: most probable valid action; also loop_free, search
+beam_width: 512           # beam of modes=[search] (policy-guided beam search, at most max_steps moves)
 mask: null                # null: as trained; true: mask invalid actions; false: unmasked actor, invalid actions are no-ops
 planner: true             # compare with the exact BFS planner's optimal number of moves (cached per distinct goal)
 latency_goals: 10         # goals planned one at a time for the single-goal latency (0: skip)

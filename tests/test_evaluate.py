@@ -194,7 +194,7 @@ def test_run_episodes_moves_and_replay_agree(checkpoint):
     start = lattice.line_configuration(n)
     goals = lattice.random_growth_goals(n, count, g, avoid=start)
     starts = start.expand(count, -1, -1)
-    result = run_episodes(policy, starts, goals, max_steps=6, greedy=False, seed=1)
+    result = run_episodes(policy, starts, goals, max_steps=6, mode="sampled", seed=1)
     for i in range(count):
         taken = [a for a in result.actions[i].tolist() if a >= 0]
         states = replay_states(starts[i], taken)

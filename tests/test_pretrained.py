@@ -19,7 +19,7 @@ def test_pretrained_policy_on_fresh_goals(modules, greedy, floor):
     start = lattice.line_configuration(modules)
     goals = lattice.random_growth_goals(modules, 300, generator=torch.Generator().manual_seed(123), avoid=start)
     result = msrs_torchrl.run_episodes(
-        policy, start.expand(300, -1, -1), goals, cfg["env"]["max_steps"], greedy=greedy, seed=5
+        policy, start.expand(300, -1, -1), goals, cfg["env"]["max_steps"], mode="greedy" if greedy else "sampled", seed=5
     )
     # Measured over 20 x 100 goals (README): 4 modules 99.85% sampled / 100% greedy,
     # 6 modules (gradient_steps_per_epoch=80, seed 2) 95.75% sampled / 92.35% greedy; the

@@ -10,7 +10,13 @@ from msrs_torchrl.config.cli import (
     register_resolvers,
     remove_if_only_hydra,
 )
-from msrs_torchrl.config.schema import MODES, EvaluateConfig, TrainConfig, register_configs
+from msrs_torchrl.config.schema import (
+    MODES,
+    PROTOCOLS,
+    EvaluateConfig,
+    TrainConfig,
+    register_configs,
+)
 from msrs_torchrl.config.validation import (
     ConfigError,
     demo_batch_size,
@@ -22,6 +28,7 @@ __all__ = [
     "TrainConfig",
     "EvaluateConfig",
     "MODES",
+    "PROTOCOLS",
     "register_configs",
     "register_resolvers",
     "ConfigError",

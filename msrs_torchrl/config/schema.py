@@ -18,10 +18,14 @@ from omegaconf import MISSING
 
 from msrs_torchrl.lattice import GOAL_SAMPLERS, START_SAMPLERS
 
-__all__ = ["TrainConfig", "EvaluateConfig", "register_configs", "MODES", "LOGGER_BACKENDS"]
+__all__ = ["TrainConfig", "EvaluateConfig", "register_configs", "MODES", "PROTOCOLS", "LOGGER_BACKENDS"]
 
-#: Action selection at test time: ``sampled`` from the policy (the published code) or ``greedy``.
-MODES = ("sampled", "greedy")
+#: How a policy is run at test time: ``sampled`` from it (the published code), ``greedy`` (the
+#: most probable valid action), ``loop_free`` (greedy, never back to a visited configuration)
+#: or ``search`` (policy-guided beam search, its plan played move by move).
+MODES = ("sampled", "greedy", "loop_free", "search")
+#: Test protocols of ``evaluate.py``: (start sampler, goal sampler).
+PROTOCOLS = {"paper": ("line", "growth"), "general": ("random", "uniform")}
 #: ``logger.backend`` choices: TorchRL's CSV and TensorBoard loggers, or none.
 LOGGER_BACKENDS = ("csv", "tensorboard", "none")
 
@@ -208,13 +212,15 @@ class EvaluateConfig:
     goals: int = at_least(1)
     max_steps: Any = _optional_int_at_least(1)
     seed: int = no_check()
-    goal_sampler: str = one_of(GOAL_SAMPLERS)
-    start: str = one_of(START_SAMPLERS)
+    protocol: str = one_of(tuple(PROTOCOLS))
+    goal_sampler: Any = _key(lambda v: v is None or v in GOAL_SAMPLERS, f"must be null (the protocol's) or one of {GOAL_SAMPLERS}")
+    start: Any = _key(lambda v: v is None or v in START_SAMPLERS, f"must be null (the protocol's) or one of {START_SAMPLERS}")
     pairs_file: Any = no_check()
     modes: list[str] = _key(
         lambda v: len(v) >= 1 and all(m in MODES for m in v) and len(set(v)) == len(v),
         f"must be a non-empty list of distinct values from {MODES}",
     )
+    beam_width: int = at_least(1)
     mask: Any = _key(lambda v: v in (None, True, False), "must be null (as trained), true or false")
     planner: bool = no_check()
     latency_goals: int = at_least(0)

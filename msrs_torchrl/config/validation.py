@@ -7,7 +7,7 @@ import dataclasses
 
 from omegaconf import DictConfig, OmegaConf
 
-from msrs_torchrl.config.schema import EvaluateConfig, TrainConfig
+from msrs_torchrl.config.schema import PROTOCOLS, EvaluateConfig, TrainConfig
 
 __all__ = ["ConfigError", "validate_config", "validate_evaluate_config", "demo_batch_size"]
 
@@ -70,7 +70,8 @@ def demo_batch_size(batch_size: int, slice_len: int, fraction: float) -> int:
 
 def validate_evaluate_config(cfg) -> dict:
     """Check an :class:`EvaluateConfig` (or its DictConfig); return it as a plain dict with
-    ``num_modules``, ``max_steps`` and ``example`` as ints or None. Raises ``ConfigError``."""
+    ``num_modules``, ``max_steps`` and ``example`` as ints or None, and ``start`` and
+    ``goal_sampler`` filled in from ``protocol`` where null. Raises ``ConfigError``."""
     c = _as_dictconfig(cfg, EvaluateConfig)
     if OmegaConf.is_missing(c, "checkpoint") or c.checkpoint in (None, ""):
         raise ConfigError("no checkpoint given: run `python evaluate.py checkpoint=<policy.pt or checkpoints/last.pt>`")
@@ -78,4 +79,7 @@ def validate_evaluate_config(cfg) -> dict:
     plain = OmegaConf.to_container(c, resolve=True)
     for key in ("num_modules", "max_steps", "example"):
         plain[key] = None if plain[key] is None else int(str(plain[key]))
+    start, goal_sampler = PROTOCOLS[plain["protocol"]]
+    plain["start"] = plain["start"] or start
+    plain["goal_sampler"] = plain["goal_sampler"] or goal_sampler
     return plain

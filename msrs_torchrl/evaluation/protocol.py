@@ -63,6 +63,7 @@ def evaluate_policy(
     invalid_action: str = "raise",
     device: str = "cpu",
     progress: bool = False,
+    beam_width: int = 512,
 ) -> dict:
     """The paper's test protocol: ``rounds`` rounds of ``goals`` goals, each run with every
     action-selection mode in ``modes`` on the same goals, optionally next to the exact
@@ -79,7 +80,9 @@ def evaluate_policy(
     * ``latency``: single-goal plan time of the policy (one goal per batch) per mode.
 
     ``pairs`` (``starts, goals`` of ``(P, n, 3)``) replaces the generated goals: every round
-    runs all pairs (rounds then differ only in the sampled actions).
+    runs all pairs (rounds then differ only in the sampled actions). ``modes`` may also hold
+    ``loop_free`` and ``search`` (policy-guided beam search of ``beam_width``; see
+    :func:`~msrs_torchrl.evaluation.run_episodes`).
     """
     generator = torch.Generator().manual_seed(int(seed))
     cache = OptimalLengths() if planner else None
@@ -102,8 +105,8 @@ def evaluate_policy(
         for mode in modes:
             began = time.perf_counter()
             result = run_episodes(
-                policy, starts, round_goals, max_steps, greedy=mode == "greedy", seed=round_seed,
-                device=device, invalid_action=invalid_action,
+                policy, starts, round_goals, max_steps, mode=mode, seed=round_seed,
+                device=device, invalid_action=invalid_action, beam_width=beam_width,
             )
             elapsed = time.perf_counter() - began
             ok = result.success.tolist()
@@ -132,8 +135,8 @@ def evaluate_policy(
                 s = torch.tensor(first["starts"][i])[None]
                 g = torch.tensor(first["goals"][i])[None]
                 began = time.perf_counter()
-                run_episodes(policy, s, g, max_steps, greedy=mode == "greedy", seed=i,
-                             device=device, invalid_action=invalid_action)
+                run_episodes(policy, s, g, max_steps, mode=mode, seed=i,
+                             device=device, invalid_action=invalid_action, beam_width=beam_width)
                 times.append(time.perf_counter() - began)
             times.sort()
             latency[mode] = {"goals": count, "mean_s": mean(times), "median_s": times[len(times) // 2]}

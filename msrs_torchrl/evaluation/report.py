@@ -16,7 +16,7 @@ def format_table(result: dict) -> str:
             f"goals={settings.get('goal_source')}, seed={settings.get('seed')}"
         )
     header = (
-        f"{'mode':<8} {'success mean +- std':>20} {'95% CI (t, rounds)':>20} {'95% CI (Wilson)':>17} "
+        f"{'mode':<9} {'success mean +- std':>20} {'95% CI (t, rounds)':>20} {'95% CI (Wilson)':>17} "
         f"{'steps':>6} {'moves/opt':>10} {'=opt':>6} {'ms/goal':>8} {'ms/1 goal':>10}"
     )
     lines += [header, "-" * len(header)]
@@ -34,7 +34,7 @@ def format_table(result: dict) -> str:
         steps_text = "n/a" if steps is None else f"{steps:.2f}"
         wilson_text = f"[{w[0]:.3f}, {w[1]:.3f}]"
         lines.append(
-            f"{mode:<8} {rate['mean']:>11.4f} +- {rate['std']:<6.4f} {t_text:>20} "
+            f"{mode:<9} {rate['mean']:>11.4f} +- {rate['std']:<6.4f} {t_text:>20} "
             f"{wilson_text:>17} {steps_text:>6} "
             f"{ratio:>10} {hits:>6} {1000 * s['timing']['per_goal_s']:>8.3f} {latency_text:>10}"
         )

@@ -10,7 +10,15 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from msrs_torchrl import lattice
+from msrs_torchrl.config import MODES
 from msrs_torchrl.envs import MSRSEnv
+from msrs_torchrl.planning import (
+    PathNotFoundError,
+    configuration_hash,
+    loop_free_actions,
+    policy_search,
+)
+from msrs_torchrl.planning.search import policy_log_probs
 
 __all__ = ["EpisodeResults", "run_episodes", "replay_states"]
 
@@ -38,16 +46,30 @@ def run_episodes(
     starts: torch.Tensor,
     goals: torch.Tensor,
     max_steps: int,
-    greedy: bool = False,
+    mode: str = "sampled",
     seed: int = 0,
     device: str = "cpu",
     invalid_action: str = "raise",
+    beam_width: int = 512,
+    greedy: bool | None = None,
 ) -> EpisodeResults:
-    """Run one episode per (start, goal) pair, all pairs as one batch; ``starts`` and ``goals``
-    are ``(N, n, 3)``. A pair counts as a success if it matches its goal within
-    ``max_steps`` steps; its later steps are not used. ``invalid_action="noop"`` evaluates a
-    policy trained without the mask under the rules it was trained with. ``seed`` seeds
-    torch's global generator, which the sampled actions use."""
+    """Run one episode per (start, goal) pair, all pairs as one batch, in ``MSRSEnv``;
+    ``starts`` and ``goals`` are ``(N, n, 3)``. A pair counts as a success if it matches its
+    goal within ``max_steps`` steps; its later steps are not used.
+
+    ``mode`` (see :data:`~msrs_torchrl.config.MODES`): ``"sampled"`` (actions drawn from the
+    policy; ``seed`` seeds torch's global generator they use), ``"greedy"`` (the most probable
+    valid action), ``"loop_free"`` (the most probable valid action that leads to a configuration
+    not yet visited in the episode) or ``"search"`` (the plan of
+    :func:`~msrs_torchrl.planning.policy_search` with ``beam_width``, at most ``max_steps``
+    moves, played move by move). ``greedy=True/False`` is the older spelling of ``mode``.
+    ``invalid_action="noop"`` evaluates a policy trained without the mask under the rules it
+    was trained with.
+    """
+    if greedy is not None:
+        mode = "greedy" if greedy else "sampled"
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     num = starts.shape[0]
     n = starts.shape[-2]
     env = MSRSEnv(num_modules=n, batch_size=(num,), max_steps=max_steps, seed=seed, invalid_action=invalid_action)
@@ -57,17 +79,28 @@ def run_episodes(
     steps = torch.full((num,), max_steps + 1, dtype=torch.int64)
     moves = torch.zeros(num, dtype=torch.int64)
     actions = torch.full((num, max_steps), -1, dtype=torch.int64)
-    mode = ExplorationType.DETERMINISTIC if greedy else ExplorationType.RANDOM
-    with set_exploration_type(mode):
+    noop = lattice.noop_action(n)
+    plans = _search_plans(policy, starts, goals, max_steps, beam_width) if mode == "search" else None
+    visited = configuration_hash(td["positions"])[:, None]
+    exploration = ExplorationType.RANDOM if mode == "sampled" else ExplorationType.DETERMINISTIC
+    with set_exploration_type(exploration):
         for t in range(max_steps):
             active = ~success
             previous = td["positions"]
-            td = policy(td.to(device)).to("cpu")
+            if mode == "search":
+                action = torch.where(plans[:, t] >= 0, plans[:, t], noop)
+            elif mode == "loop_free":
+                log_probs = policy_log_probs(policy, previous.to(device), td["desired_goal"].to(device),
+                                             td["action_mask"].to(device)).cpu()
+                action = loop_free_actions(log_probs, td["action_mask"], previous, visited)
+            else:
+                action = policy(td.to(device)).to("cpu")["action"]
             # Finished pairs take the always-valid no-op so they stay on their goal.
-            action = torch.where(active, td["action"], lattice.noop_action(n))
+            action = torch.where(active, action, noop)
             td["action"] = action
             actions[:, t] = torch.where(active, action, -1)
             td = env.step(td)["next"]
+            visited = torch.cat([visited, configuration_hash(td["positions"])[:, None]], dim=1)
             moves += ((td["positions"] != previous).flatten(1).any(-1) & active).long()
             reached = td["terminated"].squeeze(-1) & active
             steps[reached] = t + 1
@@ -75,6 +108,18 @@ def run_episodes(
             if success.all():
                 break
     return EpisodeResults(success=success, steps=steps, actions=actions, moves=moves)
+
+
+def _search_plans(policy, starts, goals, max_steps: int, beam_width: int) -> torch.Tensor:
+    """``(N, max_steps)`` actions of each pair's policy-search plan, -1 after it (or for none)."""
+    table = torch.full((starts.shape[0], max_steps), -1, dtype=torch.int64)
+    for i, (start, goal) in enumerate(zip(starts, goals)):
+        try:
+            found = policy_search(policy, start, goal, beam_width=beam_width, max_depth=max_steps)
+        except PathNotFoundError:
+            continue
+        table[i, : len(found)] = torch.as_tensor(found, dtype=torch.int64)
+    return table
 
 
 def replay_states(start, actions, invalid_action: str = "raise") -> torch.Tensor:

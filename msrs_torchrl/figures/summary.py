@@ -20,7 +20,7 @@ def plot_evaluation_summary(result: dict, out_path="evaluation.png") -> Path:
     has_optimal = rounds and rounds[0].get("optimal_moves") is not None
     fig, axes = plt.subplots(1, 2 if has_optimal else 1, figsize=(11 if has_optimal else 6, 4), squeeze=False)
     ax = axes[0][0]
-    colors = {"sampled": "#1f77b4", "greedy": "#d62728"}
+    colors = {"sampled": "#1f77b4", "greedy": "#d62728", "loop_free": "#ff7f0e", "search": "#2ca02c"}
     for mode, s in summary.items():
         rates = s["round_success_rates"]
         x = np.arange(1, len(rates) + 1)

@@ -45,7 +45,7 @@ class LeanDiscreteSACLoss(DiscreteSACLoss):
                 dist = self.actor_network.get_dist(tensordict.clone(False))
             prob, log_prob = dist.probs, dist.logits
             alpha = self._alpha
-            min_q = action_value.detach().min(0)[0]
+            min_q = action_value.detach().amin(0)  # amin: no indices, several times faster than min
             out["loss_actor"] = (prob * (alpha * log_prob - min_q)).sum(-1).mean()
             expected_log_prob = (log_prob * prob).sum(-1).detach()
             out["loss_alpha"] = self._alpha_loss(expected_log_prob).mean()

@@ -1,0 +1,156 @@
+"""Planning with a policy: beam search, loop-free greedy rollouts, and the ``plan`` entry point."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from msrs_torchrl import lattice
+from msrs_torchrl.envs import MSRSEnv
+from msrs_torchrl.evaluation import run_episodes
+from msrs_torchrl.networks import make_actor
+from msrs_torchrl.planning import (
+    PathNotFoundError,
+    configuration_hash,
+    plan,
+    policy_rollout,
+    policy_search,
+    shortest_path,
+)
+
+torch.set_num_threads(1)
+
+
+class Uniform(nn.Module):
+    """Equal logits for every action: every valid move is equally likely."""
+
+    def __init__(self, num_actions: int):
+        super().__init__()
+        self.num_actions = num_actions
+
+    def forward(self, positions, desired_goal):
+        return torch.zeros(*positions.shape[:-2], self.num_actions)
+
+
+class Stubborn(nn.Module):
+    """Prefers module 1's move 0 and then the lowest action numbers: a policy that loops."""
+
+    def __init__(self, num_actions: int):
+        super().__init__()
+        self.num_actions = num_actions
+
+    def forward(self, positions, desired_goal):
+        return -torch.arange(self.num_actions, dtype=torch.float32).expand(*positions.shape[:-2], -1)
+
+
+def policy_of(module_class, n: int):
+    return make_actor(n, lattice.num_actions(n), module=module_class(lattice.num_actions(n)))
+
+
+def pairs(n: int, count: int, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    starts = lattice.random_configurations(n, count, generator=g)
+    return starts, lattice.uniform_shape_goals(n, count, generator=g, avoid=starts)
+
+
+def play_in_env(start, goal, actions) -> bool:
+    """Step ``MSRSEnv`` (which raises on a forbidden action) through ``actions``; reached?"""
+    env = MSRSEnv(num_modules=start.shape[0], batch_size=(1,), max_steps=max(len(actions), 1), invalid_action="raise")
+    from tensordict import TensorDict
+
+    td = env.reset(TensorDict({"positions": start[None], "desired_goal": goal[None]}, batch_size=[1]))
+    for action in actions:
+        td["action"] = torch.tensor([action])
+        td = env.step(td)["next"]
+    return bool(td["terminated"].all()) if actions else bool(lattice.matches_goal(start, goal))
+
+
+def test_search_plans_are_valid_move_by_move_and_reach_the_goal():
+    policy = policy_of(Uniform, 5)
+    starts, goals = pairs(5, 12)
+    for start, goal in zip(starts, goals):
+        found = policy_search(policy, start, goal, beam_width=4096, max_depth=40)
+        assert play_in_env(start, goal, found)
+
+
+def test_uniform_policy_and_a_wide_beam_give_the_exact_optimum():
+    policy = policy_of(Uniform, 4)
+    starts, goals = pairs(4, 15, seed=3)
+    for start, goal in zip(starts, goals):
+        assert len(policy_search(policy, start, goal, beam_width=100_000)) == len(shortest_path(start, goal))
+
+
+def test_loop_free_rollouts_never_revisit_a_configuration():
+    policy = policy_of(Stubborn, 4)
+    starts, goals = pairs(4, 16, seed=1)
+    greedy = run_episodes(policy, starts, goals, max_steps=16, mode="greedy")
+    loop_free = run_episodes(policy, starts, goals, max_steps=16, mode="loop_free")
+    for start, actions in zip(starts, loop_free.actions):
+        states = [start]
+        for a in actions.tolist():
+            if a < 0:
+                break
+            states.append(lattice.apply_actions(states[-1], torch.tensor(a)))
+        hashes = configuration_hash(torch.stack(states)).tolist()
+        assert len(hashes) == len(set(hashes)), "a loop-free episode came back to a configuration"
+    # the stubborn greedy policy loops (it revisits), the loop-free one explores instead
+    assert loop_free.success.float().mean() >= greedy.success.float().mean()
+    single = policy_rollout(policy, starts[0], goals[0], max_steps=200) if loop_free.success[0] else None
+    if single is not None:
+        assert play_in_env(starts[0], goals[0], single)
+
+
+def test_search_mode_of_run_episodes_plays_the_plans_in_the_env():
+    policy = policy_of(Uniform, 4)
+    starts, goals = pairs(4, 10, seed=2)
+    result = run_episodes(policy, starts, goals, max_steps=16, mode="search", beam_width=4096)
+    assert result.success.all()
+    optimal = torch.tensor([len(shortest_path(s, g)) for s, g in zip(starts, goals)])
+    assert torch.equal(result.moves, optimal)
+
+
+def test_plan_entry_point_methods_agree_on_validity():
+    policy = policy_of(Uniform, 4)
+    start, goal = (x[0] for x in pairs(4, 1, seed=4))
+    for method in ("exact", "search", "rollout"):
+        try:
+            actions = plan(start, goal, method, policy=policy)
+        except PathNotFoundError:
+            assert method == "rollout"  # a uniform greedy rollout may not get there
+            continue
+        assert play_in_env(start, goal, actions), method
+    assert plan(start, lattice.origin_first(start), "search", policy=policy) == []
+
+
+@pytest.mark.parametrize(
+    "start, goal, message",
+    [
+        ([[0, 0, 0], [0, 1, 0], [0, 3, 0], [0, 4, 0]], [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]], "start is not face-connected"),
+        ([[0, 0, 0], [0, 1, 0], [0, 1, 0], [0, 2, 0]], [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]], "start puts two modules in one cell"),
+        ([[0, 0, 0], [0, 1, 0], [0, 2, 0], [0, 3, 0]], [[0, 0, 0], [1, 0, 0], [2, 0, 0]], r"goal must have shape \(\*batch, 4, 3\)"),
+        ([[0, 0, 0], [0, 1, 0], [0, 2, 0], [0, 3, 0]], [[0, 0, 0], [1, 0, 0], [3, 0, 0], [4, 0, 0]], "goal is not face-connected"),
+        ([[1, 0, 0], [0, 1, 0], [0, 2, 0], [0, 3, 0]], [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]], "module 0 must be at the origin"),
+    ],
+)
+def test_bad_inputs_give_one_clear_error(start, goal, message):
+    policy = policy_of(Uniform, 4)
+    for method in ("exact", "search", "rollout"):
+        with pytest.raises(ValueError, match=message):
+            plan(torch.tensor(start), torch.tensor(goal), method, policy=policy)
+
+
+def test_exhausted_budgets_and_missing_policy_are_clear_errors():
+    policy = policy_of(Uniform, 6)
+    start = lattice.line_configuration(6)
+    goal = torch.tensor([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0, 0, 1], [1, 0, 1]])
+    with pytest.raises(PathNotFoundError, match="no plan within 2 moves"):
+        plan(start, goal, "search", policy=policy, max_depth=2)
+    with pytest.raises(PathNotFoundError, match="did not reach the goal within 2 moves"):
+        plan(start, goal, "rollout", policy=policy, max_steps=2)
+    with pytest.raises(ValueError, match="needs a policy"):
+        plan(start, goal, "search")
+    with pytest.raises(ValueError, match="method must be one of"):
+        plan(start, goal, "magic", policy=policy)
+    with pytest.raises(ValueError, match="beam_width"):
+        plan(start, goal, "search", policy=policy, beam_width=0)
