@@ -88,56 +88,61 @@ def main() -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, medians of {args.repeats} (ms)")
     print(f"{'preset':>6} {'batch':>6} {'what':<34} {'previous':>9} {'today':>9} {'ratio':>6}")
     for n in args.modules:
-        cfg = compose_config("config", [f"modules={n}"])
-        torch.manual_seed(0)
-        envs = cfg.collector.episodes_per_epoch
-        env = make_env(cfg, envs, seed=0)
-        policy, loss_actor, qvalue = make_models(cfg, env.action_spec)
-        actor_network(policy).load_state_dict(load_checkpoint(ROOT / "pretrained" / f"modules{n}.pt")["actor"])
-        buffer = make_buffer(cfg, env.base_env.reward_function(), 2 * envs * cfg.env.max_steps, seed=0)
-        collector = make_collector(cfg, env, policy, epochs=2)
-        for epoch, data in enumerate(collector):
-            buffer.extend(tag_rows(data, epoch).reshape(-1))
-        collector.shutdown()
-        observation = env.reset()
+        bench_preset(n, args.repeats)
 
-        old_actor, old_loss, old_optimizers, old_target = previous_path(cfg, policy, qvalue, env)
-        lean, target = make_loss(cfg, loss_actor, qvalue, env.base_env.num_actions)
-        lean.load_state_dict(old_loss.state_dict())
-        update = SACUpdate(lean, make_optimizers(cfg, lean), target, Counters(),
-                           cfg.loss.actor_update_every, cfg.loss.target_update_every)
-        batch = buffer.sample()
 
-        def old_step(step=[0]):  # noqa: B006  (a counter kept across calls)
-            losses = old_loss(buffer.sample())
-            actor_step = step[0] % cfg.loss.actor_update_every == 0
-            total = losses["loss_qvalue"] + (losses["loss_actor"] + losses["loss_alpha"] if actor_step else 0)
-            for opt in old_optimizers.values():
-                opt.zero_grad(set_to_none=True)
-            total.backward()
-            old_optimizers["critic"].step()
-            if actor_step:
-                old_optimizers["actor"].step()
-                old_optimizers["alpha"].step()
-            old_target.step()
-            step[0] += 1
+def bench_preset(n: int, repeats: int) -> None:
+    """Print the rows of one preset."""
+    cfg = compose_config("config", [f"modules={n}"])
+    torch.manual_seed(0)
+    envs = cfg.collector.episodes_per_epoch
+    env = make_env(cfg, envs, seed=0)
+    policy, loss_actor, qvalue = make_models(cfg, env.action_spec)
+    actor_network(policy).load_state_dict(load_checkpoint(ROOT / "pretrained" / f"modules{n}.pt")["actor"])
+    buffer = make_buffer(cfg, env.base_env.reward_function(), 2 * envs * cfg.env.max_steps, seed=0)
+    collector = make_collector(cfg, env, policy, epochs=2)
+    for epoch, data in enumerate(collector):
+        buffer.extend(tag_rows(data, epoch).reshape(-1))
+    collector.shutdown()
+    observation = env.reset()
 
-        def new_step(step=[0]):  # noqa: B006
-            update(buffer.sample(), step[0])
-            step[0] += 1
+    old_actor, old_loss, old_optimizers, old_target = previous_path(cfg, policy, qvalue, env)
+    lean, target = make_loss(cfg, loss_actor, qvalue, env.base_env.num_actions)
+    lean.load_state_dict(old_loss.state_dict())
+    update = SACUpdate(lean, make_optimizers(cfg, lean), target, Counters(),
+                       cfg.loss.actor_update_every, cfg.loss.target_update_every)
+    batch = buffer.sample()
 
-        median, mean = statistics.median, statistics.mean
-        rows = [
-            (f"policy call ({envs} envs)", lambda: old_actor(observation.clone()), lambda: policy(observation.clone()), median),
-            ("loss forward, actor step", lambda: old_loss(batch.clone()), lambda: lean(batch.clone(), actor_step=True), median),
-            ("loss forward, critic step", lambda: old_loss(batch.clone()), lambda: lean(batch.clone(), actor_step=False), median),
-            # the mean over whole pairs of steps: half of them update the actor
-            ("gradient step (sample + update)", old_step, new_step, mean),
-        ]
-        repeats = args.repeats + args.repeats % 2
-        for name, old, new, reduce in rows:
-            before, after = time_ms(old, repeats, reduce), time_ms(new, repeats, reduce)
-            print(f"{n:>6} {cfg.buffer.batch_size:>6} {name:<34} {before:>9.2f} {after:>9.2f} {before / after:>6.2f}", flush=True)
+    def old_step(step=[0]):  # noqa: B006  (a counter kept across calls)
+        losses = old_loss(buffer.sample())
+        actor_step = step[0] % cfg.loss.actor_update_every == 0
+        total = losses["loss_qvalue"] + (losses["loss_actor"] + losses["loss_alpha"] if actor_step else 0)
+        for opt in old_optimizers.values():
+            opt.zero_grad(set_to_none=True)
+        total.backward()
+        old_optimizers["critic"].step()
+        if actor_step:
+            old_optimizers["actor"].step()
+            old_optimizers["alpha"].step()
+        old_target.step()
+        step[0] += 1
+
+    def new_step(step=[0]):  # noqa: B006
+        update(buffer.sample(), step[0])
+        step[0] += 1
+
+    median, mean = statistics.median, statistics.mean
+    rows = [
+        (f"policy call ({envs} envs)", lambda: old_actor(observation.clone()), lambda: policy(observation.clone()), median),
+        ("loss forward, actor step", lambda: old_loss(batch.clone()), lambda: lean(batch.clone(), actor_step=True), median),
+        ("loss forward, critic step", lambda: old_loss(batch.clone()), lambda: lean(batch.clone(), actor_step=False), median),
+        # the mean over whole pairs of steps: half of them update the actor
+        ("gradient step (sample + update)", old_step, new_step, mean),
+    ]
+    repeats = repeats + repeats % 2
+    for name, old, new, reduce in rows:
+        before, after = time_ms(old, repeats, reduce), time_ms(new, repeats, reduce)
+        print(f"{n:>6} {cfg.buffer.batch_size:>6} {name:<34} {before:>9.2f} {after:>9.2f} {before / after:>6.2f}", flush=True)
 
 
 if __name__ == "__main__":

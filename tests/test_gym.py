@@ -220,7 +220,7 @@ def test_compute_reward_under_relabelled_goals_matches_goal_reward():
     after = np.stack([t[2]["achieved_goal"] for t in transitions])
     relabelled = after[::-1]  # goals HER could pick: configurations reached in the rollout
     infos = [t[6] for t in transitions]
-    expected, _ = goal_reward(torch.as_tensor(before), torch.as_tensor(after), torch.as_tensor(relabelled))
+    expected, _ = goal_reward(torch.as_tensor(before), torch.as_tensor(after), torch.as_tensor(relabelled.copy()))
     np.testing.assert_array_equal(env.unwrapped.compute_reward(after, relabelled, infos), expected[:, 0].numpy())
     # a relabelled goal reached by the step is a success
     assert env.unwrapped.compute_reward(after[0], after[0], infos[0]) == 10.0
@@ -277,6 +277,10 @@ def test_make_vec_builds_one_batched_env():
     assert terminated.dtype == truncated.dtype == np.bool_
     assert set(info) == {"is_success", "_is_success"} and info["_is_success"].all()
     np.testing.assert_array_equal(envs.action_masks(), obs["action_mask"].astype(bool))
+    # Gymnasium's own vectorisers still build N single views
+    sync = gymnasium.make_vec("msrs_torchrl/MSRS-v0", num_envs=2, vectorization_mode="sync", num_modules=4)
+    sync.reset(seed=0)
+    assert [mask.shape for mask in sync.call("action_masks")] == [(193,), (193,)]
 
 
 def _vector_valid_actions(envs, rng):
