@@ -4,11 +4,13 @@ The package, by folder (each part usable on its own from other TorchRL projects)
 
 * :mod:`msrs_torchrl.lattice` -- the pivoting cube model, batched: moves, masks, distance, shapes;
 * :mod:`msrs_torchrl.envs` -- :class:`MSRSEnv` (a batched TorchRL ``EnvBase``), the Gymnasium
-  view ``gymnasium.make("msrs_torchrl/MSRS-v0")``, the bit-flipping example;
+  views ``gymnasium.make("msrs_torchrl/MSRS-v0")`` and ``"msrs_torchrl/MSRSGoal-v0"`` (GoalEnv),
+  their vector envs, the bit-flipping example;
 * :mod:`msrs_torchrl.networks` -- the goal-conditioned MLP and its actor and Q heads;
 * :mod:`msrs_torchrl.training` -- :class:`HindsightRelabel`, buffers, demonstrations, the SAC
   update and :func:`train`;
-* :mod:`msrs_torchrl.planning` -- :func:`shortest_path`, the exact planner;
+* :mod:`msrs_torchrl.planning` -- :func:`plan`: the exact planner, policy-guided search and
+  loop-free policy rollouts;
 * :mod:`msrs_torchrl.evaluation` -- rollouts, the paper's test protocol, the report;
 * :mod:`msrs_torchrl.figures` -- training curves, reconfigurations in 3D, evaluation summaries;
 * :mod:`msrs_torchrl.checkpoint` -- the checkpoint format and :func:`load_policy`;
@@ -25,7 +27,7 @@ from msrs_torchrl.evaluation import (
     replay_states,
     run_episodes,
 )
-from msrs_torchrl.planning import PathNotFoundError, shortest_path, shortest_path_lengths
+from msrs_torchrl.planning import PathNotFoundError, plan, policy_search, shortest_path, shortest_path_lengths
 from msrs_torchrl.training import (
     HindsightRelabel,
     PlannerPolicy,
@@ -51,6 +53,8 @@ __all__ = [
     "load_pairs_file",
     "replay_states",
     "shortest_path",
+    "plan",
+    "policy_search",
     "PlannerPolicy",
     "collect_demonstrations",
     "behaviour_cloning_loss",
