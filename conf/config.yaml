@@ -30,9 +30,13 @@ collector:
   init_random_frames: 0   # uniformly random (valid) actions before the policy takes over
 
 network:
-  hidden_sizes: [256, 256, 256]  # hidden layers of the actor and of each Q network
+  kind: mlp               # mlp: the paper's MLP over flat features; factorised: a module-factorised encoder (any n)
+  hidden_sizes: [256, 256, 256]  # mlp: hidden layers of the actor and of each Q network
   layer_norm: true        # LayerNorm after each hidden linear layer (published code)
-  inputs: absolute        # absolute: positions and goal cells; relative: adds goal-relative features
+  inputs: absolute        # mlp: absolute: positions and goal cells; relative: adds goal-relative features
+  width: 128              # factorised: token width
+  layers: 2               # factorised: transformer blocks
+  heads: 4                # factorised: attention heads (must divide width)
 
 loss:
   gamma: 0.98             # discount

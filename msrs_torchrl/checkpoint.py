@@ -17,7 +17,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictModuleBase
 
 from msrs_torchrl import lattice
-from msrs_torchrl.networks import actor_network, make_actor
+from msrs_torchrl.networks import actor_network, build_network, make_actor
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -148,16 +148,12 @@ def policy_from_state(
     cfg = state["config"]
     try:
         n = int(cfg["env"]["num_modules"])
-        net = cfg["network"]
-        hidden_sizes = tuple(int(h) for h in net["hidden_sizes"])
-        layer_norm, inputs = bool(net["layer_norm"]), str(net["inputs"])
+        network = build_network(n, lattice.num_actions(n), cfg["network"])
     except (KeyError, TypeError, ValueError) as err:
         raise CheckpointError(f"checkpoint {path}: its config lacks or mangles {err}") from err
     if num_modules is not None and n != num_modules:
         raise ValueError(f"checkpoint {path} was trained for {n} modules, but {num_modules} modules were asked for")
-    policy = make_actor(
-        n, lattice.num_actions(n), hidden_sizes=hidden_sizes, layer_norm=layer_norm, inputs=inputs, masked=masked
-    )
+    policy = make_actor(n, lattice.num_actions(n), masked=masked, module=network)
     try:
         actor_network(policy).load_state_dict(state["actor"])
     except (RuntimeError, TypeError, AttributeError) as err:

@@ -93,11 +93,15 @@ class CollectorConfig:
 
 @dataclass
 class NetworkConfig:
+    kind: str = one_of(("mlp", "factorised"))
     hidden_sizes: list[int] = _key(
         lambda v: len(v) >= 1 and all(h >= 1 for h in v), "must be a non-empty list of positive sizes"
     )
     layer_norm: bool = no_check()
     inputs: str = one_of(("absolute", "relative"))
+    width: int = at_least(1)
+    layers: int = at_least(1)
+    heads: int = at_least(1)
 
 
 @dataclass

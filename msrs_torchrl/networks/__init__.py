@@ -1,11 +1,13 @@
-"""Networks: the paper's goal-conditioned MLP and the TorchRL actor and Q heads on it.
+"""Networks: the paper's goal-conditioned MLP, the module-factorised encoder, and the TorchRL
+actor and Q heads on either.
 
 Used by training (``msrs_torchrl.training``) and by loading a trained policy
 (``msrs_torchrl.checkpoint.load_policy``), so neither depends on the other.
 """
 
 from msrs_torchrl.networks.distributions import LOG_PROB_FLOOR, MaskedCategorical
-from msrs_torchrl.networks.heads import NEG_INF, actor_network, make_actor, make_qvalue
+from msrs_torchrl.networks.factorised import ModuleFactorisedNet
+from msrs_torchrl.networks.heads import NEG_INF, NETWORK_KINDS, actor_network, build_network, make_actor, make_qvalue
 from msrs_torchrl.networks.mlp import GoalConditionedMLP, feature_size, goal_features
 
-__all__ = ["MaskedCategorical", "LOG_PROB_FLOOR", "GoalConditionedMLP", "goal_features", "feature_size", "make_actor", "make_qvalue", "actor_network", "NEG_INF"]
+__all__ = ["MaskedCategorical", "LOG_PROB_FLOOR", "GoalConditionedMLP", "ModuleFactorisedNet", "NETWORK_KINDS", "build_network", "goal_features", "feature_size", "make_actor", "make_qvalue", "actor_network", "NEG_INF"]

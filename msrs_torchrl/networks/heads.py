@@ -9,14 +9,32 @@ from torch import nn
 from torchrl.modules import ProbabilisticActor
 
 from msrs_torchrl.networks.distributions import MaskedCategorical
+from msrs_torchrl.networks.factorised import ModuleFactorisedNet
 from msrs_torchrl.networks.mlp import GoalConditionedMLP
 
-__all__ = ["make_actor", "make_qvalue", "actor_network", "NEG_INF"]
+__all__ = ["make_actor", "make_qvalue", "build_network", "actor_network", "NETWORK_KINDS", "NEG_INF"]
+
+#: ``network.kind``: the paper's MLP over flat features, or the module-factorised encoder.
+NETWORK_KINDS = ("mlp", "factorised")
 
 #: Logit given to masked actions before normalisation. With ``-inf``, ``DiscreteSACLoss`` in
 #: torchrl 0.14 returns NaN actor and alpha losses (0 * -inf); -1e9 keeps every loss finite and
 #: still gives masked actions probability 0 (see :mod:`msrs_torchrl.networks.distributions`).
 NEG_INF = -1e9
+
+
+def build_network(num_modules: int, num_actions: int, network) -> nn.Module:
+    """The network a ``network`` config (a mapping: ``kind`` and its settings) describes; keys
+    missing from checkpoints written before they existed take their first defaults."""
+    kind = network.get("kind", "mlp")
+    if kind not in NETWORK_KINDS:
+        raise ValueError(f"network.kind must be one of {NETWORK_KINDS}, got {kind!r}")
+    if kind == "factorised":
+        return ModuleFactorisedNet(int(network["width"]), int(network["layers"]), int(network["heads"]))
+    return GoalConditionedMLP(
+        num_modules, num_actions, tuple(int(h) for h in network["hidden_sizes"]),
+        bool(network["layer_norm"]), str(network["inputs"]),
+    )
 
 
 def actor_network(actor: ProbabilisticActor) -> nn.Module:
@@ -63,10 +81,10 @@ def make_qvalue(
     hidden_sizes=(256, 256, 256),
     layer_norm: bool = True,
     inputs: str = "absolute",
+    module: nn.Module | None = None,
 ) -> TensorDictModule:
-    """A Q network writing ``action_value`` (one value per action) for ``DiscreteSACLoss``."""
-    return TensorDictModule(
-        GoalConditionedMLP(num_modules, num_actions, hidden_sizes, layer_norm, inputs),
-        in_keys=["positions", "desired_goal"],
-        out_keys=["action_value"],
-    )
+    """A Q network writing ``action_value`` (one value per action) for ``DiscreteSACLoss``;
+    ``module``: any network of the same signature (default: the MLP)."""
+    if module is None:
+        module = GoalConditionedMLP(num_modules, num_actions, hidden_sizes, layer_norm, inputs)
+    return TensorDictModule(module, in_keys=["positions", "desired_goal"], out_keys=["action_value"])

@@ -18,7 +18,7 @@ from torchrl.objectives import SoftUpdate
 
 from msrs_torchrl.config import demo_batch_size
 from msrs_torchrl.envs import MSRSEnv, invalid_action_mode
-from msrs_torchrl.networks import actor_network, make_actor, make_qvalue
+from msrs_torchrl.networks import build_network, make_actor, make_qvalue
 from msrs_torchrl.training.buffers import ROW_KEY, make_her_replay_buffer, tag_rows
 from msrs_torchrl.training.demonstrations import collect_demonstrations
 from msrs_torchrl.training.sac_loss import LeanDiscreteSACLoss
@@ -62,16 +62,15 @@ def make_models(cfg: DictConfig, action_spec, device: str = "cpu"):
     """The collection policy, the actor the loss trains (same network), and one Q network."""
     n = cfg.env.num_modules
     num_actions = action_spec.space.n
-    kwargs = dict(hidden_sizes=tuple(cfg.network.hidden_sizes), layer_norm=cfg.network.layer_norm, inputs=cfg.network.inputs)
-    policy = make_actor(n, num_actions, action_spec, masked=cfg.mask.enabled, **kwargs)
-    network = actor_network(policy)
+    network = build_network(n, num_actions, cfg.network)
+    policy = make_actor(n, num_actions, action_spec, masked=cfg.mask.enabled, module=network)
     # The published code masks only while collecting (mask.in_loss=false): the loss then
     # sees an unmasked actor that shares the policy's network.
     masked_loss = cfg.mask.enabled and cfg.mask.in_loss
     loss_actor = policy if masked_loss or not cfg.mask.enabled else make_actor(
-        n, num_actions, action_spec, masked=False, module=network, **kwargs
+        n, num_actions, action_spec, masked=False, module=network
     )
-    qvalue = make_qvalue(n, num_actions, **kwargs)
+    qvalue = make_qvalue(n, num_actions, module=build_network(n, num_actions, cfg.network))
     return policy.to(device), loss_actor.to(device), qvalue.to(device)
 
 

@@ -1,0 +1,103 @@
+"""A module-factorised network: one encoder shared by all modules, 48 values per module plus a
+no-op value, with weights that do not depend on the number of modules.
+
+Every module is a token (its cell, whether it is module 0, whether it sits on a goal cell, the
+distance to the nearest goal cell, and which of its 26 neighbouring cells hold another module or
+a goal cell: what the pivot rules and the goal look like around it); every goal cell is a token
+too (its cell, whether a module occupies it, the distance to the nearest module). Every feature
+is a function of the token and of the *sets* of module and goal cells, so the order of goal
+cells does not matter. A stack of
+transformer blocks lets every token attend to all the others; a shared head turns each module
+token into its 48 move values and a pooled token into the no-op's. The output is flattened in
+the environment's numbering (module ``i``, move ``k`` -> ``i * 48 + k``; the no-op last), so it
+drops into the same actor and critics as the MLP. Without positional encodings the tokens of
+modules 1..n-1 are exchangeable: permuting them permutes their values.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+
+import torch
+from torch import nn
+
+from msrs_torchrl.lattice import MOVES_PER_MODULE
+
+__all__ = ["ModuleFactorisedNet"]
+
+#: Coordinates are divided by this (not by n - 1) so that the weights do not depend on n.
+COORDINATE_SCALE = 4.0
+
+
+@functools.lru_cache(maxsize=4)
+def _neighbour_offsets(device: torch.device) -> torch.Tensor:
+    """The 26 offsets of the 3 x 3 x 3 neighbourhood, ``(26, 3)`` int64."""
+    cube = [o for o in itertools.product((-1, 0, 1), repeat=3) if o != (0, 0, 0)]
+    return torch.tensor(cube, dtype=torch.int64, device=device)
+
+
+def _occupied_around(cells: torch.Tensor, others: torch.Tensor) -> torch.Tensor:
+    """``(B, a, 26)``: is the neighbouring cell at each offset from ``cells (B, a, 3)`` one of
+    ``others (B, b, 3)``?"""
+    around = cells[:, :, None, :] + _neighbour_offsets(cells.device)  # (B, a, 26, 3)
+    return (around[:, :, :, None, :] == others[:, None, None, :, :]).all(-1).any(-1).float()
+
+
+def token_features(positions: torch.Tensor, goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Module tokens ``(B, n, 58)`` and goal tokens ``(B, n, 5)`` (see the module docstring)."""
+    distance = (goal[:, None, :, :] - positions[:, :, None, :]).abs().sum(-1).float()  # (B, module, goal cell)
+    on_goal = distance == 0
+    is_module0 = torch.zeros(positions.shape[:2], device=positions.device)
+    is_module0[:, 0] = 1.0
+    modules = torch.cat([
+        positions.float() / COORDINATE_SCALE,
+        is_module0[..., None],
+        on_goal.any(-1, keepdim=True).float(),
+        distance.amin(-1, keepdim=True) / COORDINATE_SCALE,
+        _occupied_around(positions, positions),
+        _occupied_around(positions, goal),
+    ], dim=-1)
+    goals = torch.cat([
+        goal.float() / COORDINATE_SCALE,
+        on_goal.any(-2)[..., None].float(),
+        distance.amin(-2)[..., None] / COORDINATE_SCALE,
+    ], dim=-1)
+    return modules, goals
+
+
+class _Block(nn.Module):
+    """A pre-norm transformer block over all tokens."""
+
+    def __init__(self, width: int, heads: int):
+        super().__init__()
+        self.attention_norm = nn.LayerNorm(width)
+        self.attention = nn.MultiheadAttention(width, heads, batch_first=True)
+        self.mlp = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, 2 * width), nn.ReLU(), nn.Linear(2 * width, width))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.attention_norm(x)
+        x = x + self.attention(h, h, h, need_weights=False)[0]
+        return x + self.mlp(x)
+
+
+class ModuleFactorisedNet(nn.Module):
+    """``(positions (*B, n, 3), desired_goal (*B, n, 3)) -> (*B, 48 n + 1)`` for any n."""
+
+    def __init__(self, width: int = 128, layers: int = 2, heads: int = 4):
+        super().__init__()
+        self.module_in = nn.Linear(58, width)
+        self.goal_in = nn.Linear(5, width)
+        self.blocks = nn.ModuleList(_Block(width, heads) for _ in range(layers))
+        self.move_head = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, width), nn.ReLU(), nn.Linear(width, MOVES_PER_MODULE))
+        self.noop_head = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, 1))
+
+    def forward(self, positions: torch.Tensor, desired_goal: torch.Tensor) -> torch.Tensor:
+        batch_shape, n = positions.shape[:-2], positions.shape[-2]
+        modules, goals = token_features(positions.reshape(-1, n, 3), desired_goal.reshape(-1, n, 3))
+        x = torch.cat([self.module_in(modules), self.goal_in(goals)], dim=1)  # (B, 2n, width)
+        for block in self.blocks:
+            x = block(x)
+        moves = self.move_head(x[:, :n]).flatten(1)  # (B, 48 n): module i's moves at i * 48 + k
+        noop = self.noop_head(x.mean(1))
+        return torch.cat([moves, noop], dim=-1).reshape(*batch_shape, -1)

@@ -1,0 +1,84 @@
+"""The module-factorised network: the environment's action numbering, equivariance over modules
+1..n-1, any n with one set of weights, the mask, checkpoints, and a tiny run that learns."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from msrs_torchrl import lattice
+from msrs_torchrl.checkpoint import load_policy, policy_state
+from msrs_torchrl.config import compose_config, validate_config
+from msrs_torchrl.networks import ModuleFactorisedNet, actor_network, make_actor
+from msrs_torchrl.training import train
+
+torch.set_num_threads(1)
+
+
+def configurations(n: int, count: int, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    positions = lattice.random_configurations(n, count, generator=g)
+    return positions, lattice.random_growth_goals(n, count, generator=g, avoid=positions)
+
+
+def test_one_set_of_weights_for_any_number_of_modules():
+    torch.manual_seed(0)
+    net = ModuleFactorisedNet(width=32, layers=1, heads=4)
+    for n in (3, 4, 6, 8, 10):
+        positions, goals = configurations(n, 5)
+        out = net(positions, goals)
+        assert out.shape == (5, lattice.num_actions(n)) and torch.isfinite(out).all()
+    positions, goals = configurations(4, 6)
+    assert net(positions.reshape(2, 3, 4, 3), goals.reshape(2, 3, 4, 3)).shape == (2, 3, 4 * 48 + 1)
+
+
+def test_permuting_modules_1_to_n_minus_1_permutes_their_logits():
+    """Module i's move k is logit i * 48 + k: relabelling the modules moves their 48 logits."""
+    torch.manual_seed(1)
+    net = ModuleFactorisedNet(width=32, layers=2, heads=4).eval()
+    n = 6
+    positions, goals = configurations(n, 8, seed=2)
+    permutation = torch.tensor([0, 3, 5, 1, 2, 4])  # module 0 stays: it is the frame's origin
+    out = net(positions, goals)
+    permuted = net(positions[:, permutation], goals[:, torch.randperm(n)])  # goal cells are a set
+    per_module = out[:, :-1].reshape(8, n, 48)
+    torch.testing.assert_close(permuted[:, :-1].reshape(8, n, 48), per_module[:, permutation], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(permuted[:, -1], out[:, -1], rtol=1e-4, atol=1e-5)
+
+
+def test_masked_actor_on_the_factorised_network_picks_valid_actions():
+    n = 5
+    torch.manual_seed(3)
+    actor = make_actor(n, lattice.num_actions(n), module=ModuleFactorisedNet(width=32, layers=1, heads=4))
+    positions, goals = configurations(n, 64, seed=4)
+    mask = lattice.valid_action_mask(positions)
+    for mode in (ExplorationType.RANDOM, ExplorationType.DETERMINISTIC):
+        with set_exploration_type(mode):
+            td = actor(TensorDict({"positions": positions, "desired_goal": goals, "action_mask": mask}, batch_size=[64]))
+        assert mask.gather(-1, td["action"][:, None]).all()
+
+
+def test_config_and_checkpoint_round_trip(tmp_path):
+    cfg = compose_config("config", ["modules=3", "network.kind=factorised", "network.width=32", "network.heads=4"])
+    validate_config(cfg)
+    actor = make_actor(3, lattice.num_actions(3), module=ModuleFactorisedNet(32, int(cfg.network.layers), 4))
+    torch.save(policy_state(cfg, actor_network(actor)), tmp_path / "policy.pt")
+    loaded = load_policy(tmp_path / "policy.pt")
+    assert isinstance(actor_network(loaded), ModuleFactorisedNet)
+    positions, goals = configurations(3, 4)
+    torch.testing.assert_close(actor_network(loaded)(positions, goals), actor_network(actor)(positions, goals))
+    with pytest.raises(ValueError, match="network.heads"):
+        validate_config(compose_config("config", ["network.width=30", "network.heads=4"]))
+
+
+@pytest.mark.slow
+def test_a_tiny_factorised_run_learns_three_modules(tmp_path):
+    cfg = compose_config("config", [
+        "modules=3", "epochs=30", "seed=0", "threads=1", "logger.progress=false", "network.kind=factorised",
+        "network.width=64", "network.layers=1", "network.heads=4",
+    ])
+    validate_config(cfg)
+    results = train(cfg, tmp_path)
+    assert results["eval_success_sampled"] >= 0.8, results
