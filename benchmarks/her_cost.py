@@ -20,10 +20,9 @@ nearly uniform), then times, as medians over ``--repeats``:
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import torch
+from timing import time_ms
 
 from msrs_torchrl.checkpoint import Counters
 from msrs_torchrl.config import compose_config
@@ -38,17 +37,6 @@ from msrs_torchrl.training import (
     make_optimizers,
     tag_rows,
 )
-
-
-def median_ms(fn, repeats: int, warmup: int = 3) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times) * 1e3
 
 
 def main() -> None:
@@ -99,11 +87,11 @@ def main() -> None:
         update(her.sample(), next(steps))
 
     rows = [
-        ("sample", median_ms(plain.sample, args.repeats)),
-        ("sample + HER", median_ms(her.sample, args.repeats)),
-        ("HindsightRelabel", median_ms(lambda: relabel(next(copies)), args.repeats)),
-        (f"reward_fn ({int(rel.sum())} rows)", median_ms(lambda: reward_fn(sub), args.repeats)),
-        ("SAC step (sample + update)", median_ms(sac_step, args.repeats)),
+        ("sample", time_ms(plain.sample, args.repeats)),
+        ("sample + HER", time_ms(her.sample, args.repeats)),
+        ("HindsightRelabel", time_ms(lambda: relabel(next(copies)), args.repeats)),
+        (f"reward_fn ({int(rel.sum())} rows)", time_ms(lambda: reward_fn(sub), args.repeats)),
+        ("SAC step (sample + update)", time_ms(sac_step, args.repeats)),
     ]
     print(
         f"torch {torch.__version__}, {torch.get_num_threads()} threads; n={n}, {num_actions} actions, "

@@ -22,11 +22,11 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
-import time
 from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModule
+from timing import time_ms
 from torchrl.modules import MaskedCategorical as TorchRLMaskedCategorical
 from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import DiscreteSACLoss, SoftUpdate
@@ -46,17 +46,6 @@ from msrs_torchrl.training import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def time_ms(fn, repeats: int, reduce=statistics.median, warmup: int = 4) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return reduce(times) * 1e3
 
 
 def previous_path(cfg, policy, qvalue, env):
@@ -141,7 +130,7 @@ def bench_preset(n: int, repeats: int) -> None:
     ]
     repeats = repeats + repeats % 2
     for name, old, new, reduce in rows:
-        before, after = time_ms(old, repeats, reduce), time_ms(new, repeats, reduce)
+        before, after = time_ms(old, repeats, reduce, warmup=4), time_ms(new, repeats, reduce, warmup=4)
         print(f"{n:>6} {cfg.buffer.batch_size:>6} {name:<34} {before:>9.2f} {after:>9.2f} {before / after:>6.2f}", flush=True)
 
 
