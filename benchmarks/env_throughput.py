@@ -4,6 +4,8 @@ the reference lattice ("old") and the table-driven one ("new") side by side.
     python benchmarks/env_throughput.py --threads 1     # n in {4, 6, 8}, B in {1, 256, 4096}
     python benchmarks/env_throughput.py --modules 6 --batch 4096 --steps 200
     python benchmarks/env_throughput.py --path new      # only the table-driven path
+    python benchmarks/env_throughput.py --modules 6 --batch 500 --transforms --episodes-per-goal 15
+                                                        # as training collects (make_env)
 
 Actions are drawn uniformly among the valid ones (from ``action_mask``) and each step goes
 through ``step_and_maybe_reset``, the call TorchRL collectors make, so finished
@@ -20,6 +22,7 @@ import time
 from dataclasses import dataclass
 
 import torch
+from torchrl.envs import ActionMask, Compose, RewardSum, TransformedEnv
 
 from msrs_torchrl.envs import MSRSEnv, default_max_steps
 
@@ -34,14 +37,25 @@ class Timing:
     final: torch.Tensor  # final positions and goals, to check both paths did the same work
 
 
-def measure(num_modules: int, batch: int, steps: int, warmup: int = 5, reference_lattice: bool = False) -> Timing:
+def measure(
+    num_modules: int,
+    batch: int,
+    steps: int,
+    warmup: int = 5,
+    reference_lattice: bool = False,
+    transforms: bool = False,
+    episodes_per_goal: int = 1,
+) -> Timing:
     env = MSRSEnv(
         num_modules=num_modules,
         batch_size=(batch,),
         max_steps=default_max_steps(num_modules),
+        episodes_per_goal=episodes_per_goal,
         seed=0,
         reference_lattice=reference_lattice,
     )
+    if transforms:  # the training environment's wrapping (training.factories.make_env)
+        env = TransformedEnv(env, Compose(ActionMask(), RewardSum()))
     generator = torch.Generator().manual_seed(0)
     td = env.reset()
     env_time = 0.0
@@ -82,11 +96,17 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--path", choices=["both", *PATHS], default="both", help="which lattice path(s) to time")
     parser.add_argument("--repeats", type=int, default=2, help="alternating runs per path and case (best kept)")
+    parser.add_argument("--transforms", action="store_true", help="wrap in ActionMask and RewardSum, as training does")
+    parser.add_argument("--episodes-per-goal", type=int, default=1, help="episodes before a new goal (presets: 10, 15)")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     paths = list(PATHS) if args.path == "both" else [args.path]
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; env steps/s (env only | with the action pick)")
+    wrapped = ", ActionMask + RewardSum" if args.transforms else ""
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, episodes_per_goal {args.episodes_per_goal}"
+        f"{wrapped}; env steps/s (env only | with the action pick)"
+    )
     header = f"{'modules':>7} {'batch':>6}"
     for name in paths:
         header += f" {name + ' env':>12} {name + ' +pick':>12} {name + ' ms':>8}"
@@ -100,7 +120,16 @@ def main() -> None:
             runs = {name: [] for name in paths}
             for _ in range(max(1, args.repeats)):
                 for name in paths:
-                    runs[name].append(measure(n, b, steps, reference_lattice=PATHS[name]))
+                    runs[name].append(
+                        measure(
+                            n,
+                            b,
+                            steps,
+                            reference_lattice=PATHS[name],
+                            transforms=args.transforms,
+                            episodes_per_goal=args.episodes_per_goal,
+                        )
+                    )
             best = {name: _best(r) for name, r in runs.items()}
             line = f"{n:>7} {b:>6}"
             for name in paths:

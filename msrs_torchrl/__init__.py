@@ -27,7 +27,13 @@ from msrs_torchrl.evaluation import (
     replay_states,
     run_episodes,
 )
-from msrs_torchrl.planning import PathNotFoundError, plan, policy_search, shortest_path, shortest_path_lengths
+from msrs_torchrl.planning import (
+    PathNotFoundError,
+    plan,
+    policy_search,
+    shortest_path,
+    shortest_path_lengths,
+)
 from msrs_torchrl.training import (
     HindsightRelabel,
     PlannerPolicy,

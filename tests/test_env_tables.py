@@ -91,3 +91,17 @@ def test_resets_to_given_positions_recompute_the_mask():
         td["action"] = torch.full((3,), lattice.noop_action(4))
         masks = env.step(td)["next", "action_mask"]
         assert torch.equal(masks, torch.stack([line_mask, lattice.valid_action_mask(start), line_mask]))
+
+
+def test_observed_masks_are_not_changed_by_later_steps_or_resets():
+    """The table path hands its mask out without a copy: nothing may write into it afterwards."""
+    env = MSRSEnv(4, batch_size=(6,), max_steps=2, seed=0)
+    td = env.reset()
+    first = td["action_mask"]
+    kept = first.clone()
+    td["action"] = torch.full((6,), lattice.noop_action(4))
+    data, td = env.step_and_maybe_reset(td)
+    data, td = env.step_and_maybe_reset(td.set("action", torch.full((6,), lattice.noop_action(4))))  # all reset
+    env.reset(TensorDict({"_reset": torch.tensor([[True], [False]] * 3)}, [6]))
+    assert torch.equal(first, kept)
+    assert torch.equal(data["action_mask"], kept)

@@ -32,7 +32,7 @@ def test_conformance_vectors_through_both_paths(conformance_vectors):
     by_n = {}
     for row in conformance_vectors:
         by_n.setdefault(row["n"], []).append(row)
-    for n, rows in sorted(by_n.items()):
+    for _, rows in sorted(by_n.items()):
         positions = torch.tensor([r["positions"] for r in rows])
         goals = torch.tensor([r["goal"] for r in rows])
         assert torch.equal(lattice.valid_action_mask(positions), torch.tensor([r["mask"] for r in rows], dtype=torch.bool))
@@ -84,6 +84,32 @@ def test_every_table_kind_on_a_larger_batch(n):
     assert_same_lattice(positions, goals)
 
 
+@SETTINGS
+@given(configurations_and_goals(max_n=12, batch=4))
+def test_apply_actions_equal_the_reference(data):
+    """Every action of every configuration, the no-op and beyond-range no-ops included."""
+    positions, _ = data
+    B, n, _ = positions.shape
+    actions = torch.arange(lattice.num_actions(n) + 3)
+    every = positions[:, None].expand(B, len(actions), n, 3)
+    want = reference.reference_apply_actions(every, actions.expand(B, -1))
+    assert torch.equal(lattice.apply_actions(every, actions.expand(B, -1)), want)
+    assert torch.equal(lattice.apply_actions(positions[0], actions[5]), want[0, 5])  # unbatched
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 6, 8, 16])
+def test_goal_growth_draws_like_the_reference(n):
+    """Same goals and the generator left in the same state, with and without goals to avoid."""
+    avoids = [None, lattice.line_configuration(n), lattice.random_growth_goals(n, 300, generator=torch.Generator().manual_seed(n))]
+    for seed, avoid in enumerate(avoids):
+        for batch in (1, 300):
+            a, b = torch.Generator().manual_seed(seed), torch.Generator().manual_seed(seed)
+            goals = lattice.random_growth_goals(n, batch, generator=a, avoid=None if avoid is None else avoid[:batch] if avoid.dim() == 3 else avoid)
+            want = reference.reference_random_growth_goals(n, batch, generator=b, avoid=None if avoid is None else avoid[:batch] if avoid.dim() == 3 else avoid)
+            assert torch.equal(goals, want)
+            assert torch.equal(a.get_state(), b.get_state())
+
+
 @st.composite
 def scattered_cells(draw):
     """Distinct cells around the origin, often disconnected, dense (radius 1) or spread out
@@ -111,7 +137,7 @@ def test_arbitrary_cell_sets_through_both_paths(cells, rnd):
 def test_coordinates_beyond_the_tables_fall_back_to_the_reference():
     far = tables.MAX_TABLE_SPAN + 3
     cells = torch.tensor([[0, 0, 0], [0, far, 0], [0, far + 1, 0], [1, far + 1, 0]])
-    assert lattice.coordinate_span(4, cells) > tables.MAX_TABLE_SPAN
+    assert tables.coordinate_span(4, cells) > tables.MAX_TABLE_SPAN
     assert torch.equal(lattice.valid_move_mask(cells), reference.reference_valid_move_mask(cells))
     goal = torch.tensor([[0, 0, 0], [far, 0, 0], [0, 1, 0], [0, 0, 1]])
     assert torch.equal(lattice.assignment_distance(cells, goal), reference.reference_assignment_distance(cells, goal))
@@ -155,7 +181,7 @@ def test_cut_and_connected_tables_on_every_graph(n):
     for word in range(1 << len(pairs)):
         edges = {pair for p, pair in enumerate(pairs) if word >> p & 1}
         assert bool(connected[word]) == _python_connected(n, edges)
-        assert [bool(cut[word] >> i & 1) for i in range(n)] == [not _python_connected(n, edges, i) for i in range(n)]
+        assert cut[word].tolist() == [not _python_connected(n, edges, i) for i in range(n)]
 
 
 def test_minus_one_weights_renumber_the_rest():
@@ -164,7 +190,7 @@ def test_minus_one_weights_renumber_the_rest():
     weights = tables.minus_one_pair_weights(n)
     for word in range(0, 1 << len(pairs), 37):
         contacts = torch.tensor([float(word >> p & 1) for p in range(len(pairs))])
-        rest = (contacts @ weights).long().tolist()
+        rest = (weights @ contacts).long().tolist()
         for i in range(n):
             kept = [v for v in range(n) if v != i]
             want = sum(
@@ -177,14 +203,13 @@ def test_minus_one_weights_renumber_the_rest():
 
 def test_move_chunk_tables_decide_every_single_move():
     """Each move alone: its word is valid exactly with its occupied cells set and free cells clear."""
-    table = tables.move_chunk_tables()
-    chunks = table.numel() >> tables.CHUNK_BITS
     low = (1 << tables.CHUNK_BITS) - 1
+    chunk_tables = tables.move_chunk_tables().tolist()  # (chunks, 2^CHUNK_BITS)
 
     def valid(word: int) -> int:
         out = -1
-        for c in range(chunks):
-            out &= int(table[(c << tables.CHUNK_BITS) + (word >> (c * tables.CHUNK_BITS) & low)])
+        for c, table in enumerate(chunk_tables):
+            out &= table[word >> (c * tables.CHUNK_BITS) & low]
         return out & ((1 << 48) - 1)
 
     bit = {offset: b for b, offset in enumerate(tables.PAIR_OFFSETS)}

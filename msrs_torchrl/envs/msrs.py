@@ -10,11 +10,9 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from msrs_torchrl import lattice
+from msrs_torchrl.envs.lattice_backend import make_lattice
 from msrs_torchrl.envs.reward import GoalReward, shaped_reward
 from msrs_torchrl.lattice import reference
-from msrs_torchrl.lattice.distance import batch_last_costs, subset_dp_distance
-from msrs_torchrl.lattice.moves import table_action_mask
-from msrs_torchrl.lattice.tables import MAX_TABLE_SPAN
 
 __all__ = ["MSRSEnv", "START_MODES", "INVALID_ACTION_MODES", "DEFAULT_MAX_STEPS", "default_max_steps", "invalid_action_mode"]
 
@@ -63,10 +61,12 @@ class MSRSEnv(EnvBase):
             environments and actions) or ``"noop"`` (it leaves the configuration
             unchanged and earns the no-op reward: the paper's ablation without a mask).
         seed: seed of the environment's ``torch.Generator``.
-        reference_lattice: step with the reference lattice (matmul mask, batch-first
-            distance, goal matching by sorting) and recompute every reset's mask: the
-            slower path, kept so that tests and ``benchmarks/env_throughput.py`` can compare.
-            Both paths give identical rollouts for the same seed.
+        reference_lattice: run the first implementation (``lattice.reference``: matmul mask,
+            hop-based cut modules, batch-first distance, goal matching by sorting, goals
+            grown on cells, every reset's mask recomputed, every observation's mask copied)
+            instead of the table-driven lattice: the slower path, kept so that tests and
+            ``benchmarks/env_throughput.py`` can compare. Both give identical rollouts for
+            the same seed.
 
     The environment is stateful: it keeps each environment's configuration, goal and
     step count, so ``step`` reads only ``action`` from its input. ``reset(td)`` with
@@ -136,9 +136,6 @@ class MSRSEnv(EnvBase):
         else:
             self.start_positions = lattice.line_configuration(num_modules)
         self.reference_lattice = bool(reference_lattice)
-        # Connected configurations in module 0's frame stay within n - 1 of the origin, so the
-        # tables' span is known and no step needs to look at the coordinates to pick it.
-        self._span = max(num_modules - 1, 1)
         self._make_specs()
         self._num_envs = batch_size.numel()
         flat = (self._num_envs,)
@@ -149,34 +146,10 @@ class MSRSEnv(EnvBase):
         self._steps = torch.zeros(flat, dtype=torch.int64, device=self.device)
         self._episodes_on_goal = torch.full(flat, episodes_per_goal, dtype=torch.int64, device=self.device)
         self._mask = torch.zeros(*flat, self.num_actions, dtype=torch.bool, device=self.device)
-        # Every line / given start has the same mask: compute it once.
-        self._start_mask = None if start == "random" else self._action_mask(self.start_positions.to(self.device)[None])[0]
+        fixed_start = None if start == "random" else self.start_positions
+        self._lattice = make_lattice(self.reference_lattice, n, self._num_envs, self.device, fixed_start)
         self._generator = torch.Generator()
         self._set_seed(seed)
-
-    # ------------------------------------------------------------------ lattice
-
-    def _action_mask(self, positions: torch.Tensor) -> torch.Tensor:
-        """Masks ``(B, 48 n + 1)`` of configurations ``(B, n, 3)``."""
-        if self.reference_lattice:
-            return reference.reference_valid_action_mask(positions)
-        if self._span <= MAX_TABLE_SPAN:
-            return table_action_mask(positions, self._span)
-        return lattice.valid_action_mask(positions)
-
-    def _goal_distance(self, positions: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
-        """Hungarian distances ``(B,)`` float32 of configurations to goals, both ``(B, n, 3)``."""
-        if self.reference_lattice:
-            return reference.reference_assignment_distance(positions, goals)
-        if self.num_modules <= reference.DP_MAX_MODULES:
-            return subset_dp_distance(batch_last_costs(positions, goals, torch.float32, self._span))
-        return lattice.assignment_distance(positions, goals)
-
-    def _reached(self, positions: torch.Tensor, distance: torch.Tensor) -> torch.Tensor:
-        """Success ``(B,)``: the distance is 0 exactly when the configuration matches the goal."""
-        if self.reference_lattice:
-            return lattice.matches_goal(positions, self._goals)
-        return distance == 0
 
     # ------------------------------------------------------------------ specs
 
@@ -230,12 +203,15 @@ class MSRSEnv(EnvBase):
         return tensor.reshape(self._num_envs, *tensor.shape[tensor.dim() - trailing :])
 
     def _draw_goals(self, count: int, avoid: torch.Tensor) -> torch.Tensor:
-        goals = lattice.sample_goals(self.goal_sampler, self.num_modules, count, self._generator, avoid=avoid.cpu())
+        if self.reference_lattice and self.goal_sampler == "growth":  # the first implementation, same draws
+            goals = reference.reference_random_growth_goals(self.num_modules, count, self._generator, avoid=avoid.cpu())
+        else:
+            goals = lattice.sample_goals(self.goal_sampler, self.num_modules, count, self._generator, avoid=avoid.cpu())
         return goals.to(self.device)
 
     def _draw_starts(self, count: int) -> torch.Tensor:
-        if self.start == "given":
-            return self.start_positions.to(self.device).expand(count, -1, -1).clone()
+        if self.start == "given" or (self.start == "line" and not self.reference_lattice):
+            return self.start_positions.to(self.device).expand(count, -1, -1).clone()  # no draws
         return lattice.sample_starts(self.start, self.num_modules, count, self._generator).to(self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -274,19 +250,24 @@ class MSRSEnv(EnvBase):
                 self._episodes_on_goal[idx] = 0
             else:
                 goals = self._goals[idx]
-                stale = (self._episodes_on_goal[idx] >= self.episodes_per_goal) | lattice.matches_goal(starts, goals)
+                stale = self._episodes_on_goal[idx] >= self.episodes_per_goal
+                if self.reference_lattice or not stale.all():  # a kept goal must not be the new start
+                    stale |= lattice.matches_goal(starts, goals)
                 if stale.any():
                     goals[stale] = self._draw_goals(int(stale.sum()), starts[stale])
                     self._episodes_on_goal[idx[stale]] = 0
             self._episodes_on_goal[idx] += 1
             self._positions[idx] = starts
             self._goals[idx] = goals
-            self._distance[idx] = self._goal_distance(starts, goals)
             self._steps[idx] = 0
-            if given_positions is None and self._start_mask is not None and not self.reference_lattice:
-                self._mask[idx] = self._start_mask
+            fixed = given_positions is None and self.start != "random"
+            distance, mask = self._lattice.reset(idx, starts, goals, fixed)
+            self._distance[idx] = distance
+            if self.reference_lattice:
+                self._mask[idx] = mask  # as first written: in place, every observation a clone
             else:
-                self._mask[idx] = self._action_mask(starts)
+                # Observations hand the mask out without a copy, so it is never written in place.
+                self._mask = self._mask.index_put((idx,), mask)
         false = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
         return self._observation(done=false, terminated=false.clone(), truncated=false.clone())
 
@@ -298,12 +279,16 @@ class MSRSEnv(EnvBase):
                 "positions": positions.clone(),
                 "achieved_goal": positions.clone(),
                 "desired_goal": self._goals.reshape(*shape, n, 3).clone(),
-                "action_mask": self._mask.reshape(*shape, self.num_actions).clone(),
+                "action_mask": self._observed_mask().reshape(*shape, self.num_actions),
                 **extra,
             },
             batch_size=shape,
             device=self.device,
         )
+
+    def _observed_mask(self) -> torch.Tensor:
+        # A step replaces the mask and a reset writes a new one (table path): no copy needed.
+        return self._mask.clone() if self.reference_lattice else self._mask
 
     # ------------------------------------------------------------------ step
 
@@ -326,10 +311,7 @@ class MSRSEnv(EnvBase):
                 )
             # The no-mask ablation: a forbidden move does nothing and earns the no-op reward.
             action = torch.where(allowed, action, lattice.noop_action(self.num_modules))
-        previous = self._positions
-        positions = lattice.apply_actions(previous, action)
-        distance = self._goal_distance(positions, self._goals)
-        success = self._reached(positions, distance)
+        positions, distance, success, mask = self._lattice.step(self._positions, self._goals, action)
         unchanged = action == lattice.noop_action(self.num_modules)
         # D(s, g) is cached from the previous step, so a step computes one distance.
         reward = shaped_reward(
@@ -337,8 +319,8 @@ class MSRSEnv(EnvBase):
         )
         self._positions = positions
         self._distance = distance
+        self._mask = mask
         self._steps += 1
-        self._mask = self._action_mask(positions)
         truncated = (self._steps >= self.max_steps) & ~success
         shape = (*self.batch_size, 1)
         terminated = success.reshape(shape)

@@ -5,16 +5,19 @@ from __future__ import annotations
 import torch
 
 from msrs_torchrl.lattice.geometry import cell_keys, flatten_batch
-from msrs_torchrl.lattice.reference import DP_MAX_MODULES, scipy_assignment_distance
+from msrs_torchrl.lattice.reference import scipy_assignment_distance
 from msrs_torchrl.lattice.tables import (
+    DP_MAX_MODULES,
     MAX_TABLE_SPAN,
+    SubsetDP,
+    batch_last_keys,
     coordinate_span,
-    distance_table,
-    span_keys,
-    subset_dp_tables_on,
+    distance_lengths,
+    key_centre,
+    subset_dp,
 )
 
-__all__ = ["matches_goal", "assignment_distance", "batch_last_costs", "subset_dp_distance"]
+__all__ = ["matches_goal", "assignment_distance", "costs_from_keys", "subset_dp_distance"]
 
 
 def matches_goal(positions: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
@@ -24,38 +27,27 @@ def matches_goal(positions: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
     return (a == b).all(-1)
 
 
-def batch_last_costs(
-    flat_p: torch.Tensor, flat_g: torch.Tensor, dtype: torch.dtype, span: int | None = None
-) -> torch.Tensor:
-    """``cost[i, j, b] = |p[b, i] - g[b, j]|`` ``(n, n, B)`` for ``(B, n, 3)`` cells within
-    ``span`` (found from the data when None): a key difference and one gather of the lengths
-    table, or the direct formula beyond ``MAX_TABLE_SPAN``. Bit-equal to the reference's costs."""
-    if span is None:
-        span = coordinate_span(flat_p.shape[1], flat_p, flat_g)
-    if span > MAX_TABLE_SPAN:
-        diff = flat_p.transpose(0, 1)[:, None] - flat_g.transpose(0, 1)[None, :]  # (n, n, B, 3)
-        return diff.to(dtype).pow(2).sum(-1).sqrt()
-    lengths, centre = distance_table(span, dtype, flat_p.device)
-    keys_p = (span_keys(flat_p, span) + centre).transpose(0, 1)  # (n, B)
-    keys_g = span_keys(flat_g, span).transpose(0, 1)
-    return lengths[keys_p[:, None, :] - keys_g[None, :, :]]
+def costs_from_keys(lengths: torch.Tensor, keys: torch.Tensor, goal_keys: torch.Tensor) -> torch.Tensor:
+    """Batch-last costs ``(n * n, B)``, row ``i * n + j`` = ``|p_i - g_j|``, from span keys
+    ``(n, B)`` of the configurations and of the goals less the centre (``keys - centre``),
+    and the lengths table of that span (:func:`~msrs_torchrl.lattice.tables.distance_lengths`)."""
+    n, B = keys.shape
+    return lengths.index_select(0, (keys[:, None, :] - goal_keys[None, :, :]).view(-1)).view(n * n, B)
 
 
-def subset_dp_distance(cost: torch.Tensor) -> torch.Tensor:
-    """Minimum assignment cost ``(B,)`` of batch-last costs ``(n, n, B)``, ``n <= 12``.
+def subset_dp_distance(dp: SubsetDP, cost: torch.Tensor) -> torch.Tensor:
+    """Minimum assignment cost ``(B,)`` of batch-last costs ``(n * n, B)``, ``n <= 12``.
 
-    The reference's dynamic programme with the batch last, so that every gather copies
-    whole rows of ``B`` values: level l assigns module l - 1 to one cell j of each l-subset
-    S, ``best_l[S] = min over j in S of best_{l-1}[S - j] + cost[l - 1, j]``. The same
-    additions in the same order as the reference, hence bit-equal results.
+    The reference's dynamic programme with the batch last, so that every gather copies whole
+    rows of ``B`` values: level l assigns module l to one cell j of each (l + 1)-subset S,
+    ``best[S] = min over j in S of best[S - j] + cost[l, j]``. The same additions in the same
+    order as the reference, hence bit-equal results.
     """
-    n, _, B = cost.shape
-    tables = subset_dp_tables_on(n, cost.device)
-    best = cost[0]  # level 1: the singletons {j} in order j = 0 .. n - 1
-    for level in range(1, n):
-        previous, cell = tables[level]
-        candidates = best.index_select(0, previous) + cost[level].index_select(0, cell)
-        best = candidates.view(previous.numel() // (level + 1), level + 1, B).amin(1)
+    rows = cost.index_select(0, dp.cost_rows)
+    best = cost[: dp.n]  # level 0: the singletons {j}, in order j = 0 .. n - 1
+    for level, (previous, (start, stop)) in enumerate(zip(dp.previous, dp.spans, strict=True), start=1):
+        candidates = best.index_select(0, previous).add_(rows[start:stop])
+        best = candidates.view(len(previous) // (level + 1), level + 1, cost.shape[1]).amin(1)
     return best[0]
 
 
@@ -75,4 +67,12 @@ def assignment_distance(
     if n > DP_MAX_MODULES:
         cost = (flat_p[:, :, None, :] - flat_g[:, None, :, :]).to(dtype).pow(2).sum(-1).sqrt()
         return scipy_assignment_distance(cost).to(positions.device).reshape(batch_shape)
-    return subset_dp_distance(batch_last_costs(flat_p, flat_g, dtype)).reshape(batch_shape)
+    span = coordinate_span(n, flat_p, flat_g)
+    if span <= MAX_TABLE_SPAN:
+        lengths = distance_lengths(span, dtype, positions.device)
+        keys_g = batch_last_keys(flat_g, span) - key_centre(span)
+        cost = costs_from_keys(lengths, batch_last_keys(flat_p, span), keys_g)
+    else:  # the direct formula, batch last
+        diff = flat_p.permute(1, 0, 2)[:, None] - flat_g.permute(1, 0, 2)[None, :]  # (n, n, B, 3)
+        cost = diff.to(dtype).pow(2).sum(-1).sqrt().view(n * n, -1)
+    return subset_dp_distance(subset_dp(n, positions.device), cost).reshape(batch_shape)

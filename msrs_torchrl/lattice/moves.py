@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 
 import torch
 
@@ -46,18 +47,12 @@ from msrs_torchrl.lattice.reference import (
 )
 from msrs_torchrl.lattice.tables import (
     CHUNK_BITS,
-    MAX_CONNECTED_TABLE_MODULES,
-    MAX_CUT_TABLE_MODULES,
     MAX_TABLE_SPAN,
-    byte_bools,
-    connected_table,
+    LatticeTables,
+    action_displacements,
+    batch_last_keys,
     coordinate_span,
-    cut_table,
-    minus_one_pair_weights,
-    move_chunk_tables,
-    pair_columns,
-    pair_tables,
-    span_keys,
+    lattice_tables,
 )
 
 __all__ = [
@@ -70,85 +65,88 @@ __all__ = [
     "num_actions",
     "noop_action",
     "cell_keys",
-    "coordinate_span",
     "valid_move_mask",
     "cut_modules",
     "valid_action_mask",
-    "table_action_mask",
+    "mask_from_keys",
     "is_connected",
     "apply_actions",
 ]
 
-
-@functools.lru_cache(maxsize=64)
-def _shifts(count: int, step: int, device: torch.device) -> torch.Tensor:
-    return torch.arange(0, count * step, step, dtype=torch.int64, device=device)
+_LITTLE_ENDIAN = sys.byteorder == "little"
 
 
-def _differences(flat: torch.Tensor, span: int) -> torch.Tensor:
-    """``(B, n, n)``: ``key_j - key_i + centre``, the index of ``cell_j - cell_i`` in :func:`pair_tables`."""
-    centre = pair_tables(span, flat.device)[2]
-    keys = span_keys(flat, span)
-    return (keys + centre)[:, None, :] - keys[:, :, None]
+def _differences(tables: LatticeTables, keys: torch.Tensor) -> torch.Tensor:
+    """``(n * n, B)``: row ``i * n + j`` holds ``key_j - key_i + centre``, the index of
+    ``cell_j - cell_i`` in the pair tables."""
+    n, B = keys.shape
+    return ((keys + tables.centre)[None, :, :] - keys[:, None, :]).view(n * n, B)
 
 
-def _occupancy_words(differences: torch.Tensor, span: int) -> torch.Tensor:
-    """``(B, n)`` int64: bit b set iff the cell at ``PAIR_OFFSETS[b]`` from module i is occupied."""
-    swept_bits = pair_tables(span, differences.device)[0]
+def _move_words(tables: LatticeTables, differences: torch.Tensor) -> torch.Tensor:
+    """``(n, B)`` int64: bit k set iff move k passes the pivot and swept-volume rules."""
+    n = tables.n
+    B = differences.shape[1]
     # Distinct cells set distinct bits, so the sum over the other modules is their OR.
-    return swept_bits[differences].sum(-1)
+    occupancy = tables.swept_bits.index_select(0, differences.view(-1)).view(n, n, B).sum(1)
+    chunks = (occupancy[None] >> tables.chunk_shifts) & ((1 << CHUNK_BITS) - 1)  # (chunks, n, B)
+    per_chunk = tables.move_chunks.gather(1, chunks.view(len(chunks), n * B))
+    valid = per_chunk[0] & per_chunk[1]
+    for c in range(2, len(per_chunk)):
+        valid &= per_chunk[c]
+    return valid.view(n, B)
 
 
-def _move_words(occupancy: torch.Tensor) -> torch.Tensor:
-    """``(B, n)`` int64: bit k set iff move k passes the pivot and swept-volume rules."""
-    device = occupancy.device
-    table = move_chunk_tables(device)
-    chunks = table.numel() >> CHUNK_BITS
-    values = (occupancy[..., None] >> _shifts(chunks, CHUNK_BITS, device)) & ((1 << CHUNK_BITS) - 1)
-    per_chunk = table[values + _shifts(chunks, 1 << CHUNK_BITS, device)]  # (B, n, chunks)
-    valid = per_chunk[..., 0]
-    for c in range(1, chunks):
-        valid = valid & per_chunk[..., c]
-    return valid
-
-
-def _cut_from_differences(differences: torch.Tensor, span: int) -> torch.Tensor:
-    """Cut modules ``(B, n)`` bool: a table over the contact graph's edge bits for ``n <= 6``,
-    the connectivity table of every ``G - i`` for ``n <= 8``, the reference's hops beyond."""
-    B, n, _ = differences.shape
-    device = differences.device
+def _cut(tables: LatticeTables, differences: torch.Tensor) -> torch.Tensor:
+    """Cut modules as an ``(n, B)`` bool view: a table over the contact graph's edge bits for
+    ``n <= 6``, the connectivity table of every ``G - i`` for ``n <= 8``, the reference's
+    hops beyond."""
+    n = tables.n
+    B = differences.shape[1]
     if n <= 2:
-        return torch.zeros(B, n, dtype=torch.bool, device=device)
-    face = pair_tables(span, device)[1]
-    if n > MAX_CONNECTED_TABLE_MODULES:
-        return cut_from_adjacency(face[differences])
-    columns, weights = pair_columns(n, device)
-    contacts = face[differences.flatten(1)[:, columns]]  # (B, pairs) float 0 / 1
-    if n <= MAX_CUT_TABLE_MODULES:
-        edge_words = (contacts @ weights).long()  # exact: distinct powers of two below 2^15
-        cut_bits = cut_table(n, device)[edge_words]
-        return ((cut_bits[:, None] >> _shifts(n, 1, device)) & 1).bool()
-    rest_words = (contacts @ minus_one_pair_weights(n, device)).long()  # (B, n), below 2^21
-    return ~connected_table(n - 1, device)[rest_words]
+        return torch.zeros(n, B, dtype=torch.bool, device=differences.device)
+    if tables.cut is None and tables.connected is None:
+        contact = tables.faces.index_select(0, differences.view(-1)).view(n, n, B)
+        return cut_from_adjacency(contact.permute(2, 0, 1)).T
+    rows = differences.index_select(0, tables.pair_rows)
+    contacts = tables.faces.index_select(0, rows.view(-1)).view(rows.shape)  # (pairs, B) 0 / 1
+    # Exact in float32: sums of distinct powers of two below 2^21.
+    words = (tables.edge_weights @ contacts).long()
+    if tables.cut is not None:
+        return tables.cut.index_select(0, words.view(-1)).T  # (1, B) edge words -> (B, n) rows
+    return ~tables.connected.index_select(0, words.view(-1)).view(n, B)
 
 
-def _expand(move_words: torch.Tensor) -> torch.Tensor:
-    """Move words ``(B, n)`` to the bool mask ``(B, n, 48)``: one gather of eight bools per byte."""
-    per_byte = (move_words[..., None] >> _shifts(MOVES_PER_MODULE // 8, 8, move_words.device)) & 255
-    return byte_bools(move_words.device)[per_byte].view(torch.bool)
-
-
-def table_action_mask(flat: torch.Tensor, span: int) -> torch.Tensor:
-    """The action mask ``(B, 48 n + 1)`` of configurations ``(B, n, 3)`` within ``span``
-    (``span <= MAX_TABLE_SPAN``), table-driven; the environment's per-step call."""
-    B, n, _ = flat.shape
-    differences = _differences(flat, span)
-    words = _move_words(_occupancy_words(differences, span))
-    words = words.masked_fill(_cut_from_differences(differences, span), 0)
-    mask = torch.empty(B, MOVES_PER_MODULE * n + 1, dtype=torch.bool, device=flat.device)
-    mask[:, :-1] = _expand(words).reshape(B, -1)
+def _move_mask(tables: LatticeTables, move_words: torch.Tensor, noop: bool) -> torch.Tensor:
+    """Move words ``(n, B)`` as bools, ``(B, 48 n + 1)`` with the no-op (True) last if
+    ``noop``, else ``(B, n, 48)``: one gather of eight bools per byte of move bits."""
+    n, B = move_words.shape
+    words = move_words.T.contiguous()
+    if _LITTLE_ENDIAN:  # byte c of an int64 holds its bits 8c .. 8c + 7
+        bools = tables.byte_bools.index_select(0, words.view(torch.uint8).view(-1).int())
+        moves = bools.view(torch.bool).view(B, n, 64)[..., :MOVES_PER_MODULE]
+    else:
+        per_byte = (words[..., None] >> torch.arange(0, MOVES_PER_MODULE, 8, device=words.device)) & 255
+        moves = tables.byte_bools.index_select(0, per_byte.view(-1)).view(B, n, MOVES_PER_MODULE // 8).view(torch.bool)
+    if not noop:
+        return moves.contiguous()
+    mask = torch.empty(B, MOVES_PER_MODULE * n + 1, dtype=torch.bool, device=words.device)
+    mask[:, :-1].view(B, n, MOVES_PER_MODULE).copy_(moves)
     mask[:, -1] = True
     return mask
+
+
+def mask_from_keys(tables: LatticeTables, keys: torch.Tensor) -> torch.Tensor:
+    """The action mask ``(B, 48 n + 1)`` of configurations given by their batch-last span
+    keys ``(n, B)`` (:func:`~msrs_torchrl.lattice.tables.batch_last_keys`)."""
+    differences = _differences(tables, keys)
+    words = _move_words(tables, differences).masked_fill_(_cut(tables, differences), 0)
+    return _move_mask(tables, words, noop=True)
+
+
+def _tables_for(positions: torch.Tensor) -> LatticeTables | None:
+    span = coordinate_span(positions.shape[-2], positions)
+    return lattice_tables(positions.shape[-2], span, positions.device) if span <= MAX_TABLE_SPAN else None
 
 
 def valid_move_mask(positions: torch.Tensor) -> torch.Tensor:
@@ -156,31 +154,31 @@ def valid_move_mask(positions: torch.Tensor) -> torch.Tensor:
 
     Type C (cut modules) is not applied here; see :func:`valid_action_mask`.
     """
-    span = coordinate_span(positions.shape[-2], positions)
-    if span > MAX_TABLE_SPAN:
+    tables = _tables_for(positions)
+    if tables is None:
         return reference_valid_move_mask(positions)
     flat, batch_shape = flatten_batch(positions)
-    moves = _expand(_move_words(_occupancy_words(_differences(flat, span), span)))
-    return moves.reshape(*batch_shape, *moves.shape[1:])
+    words = _move_words(tables, _differences(tables, batch_last_keys(flat, tables.span)))
+    return _move_mask(tables, words, noop=False).reshape(*batch_shape, tables.n, MOVES_PER_MODULE)
 
 
 def cut_modules(positions: torch.Tensor) -> torch.Tensor:
     """Modules whose removal disconnects the others (type C), ``(*batch, n)`` bool."""
-    span = coordinate_span(positions.shape[-2], positions)
-    if span > MAX_TABLE_SPAN:
+    tables = _tables_for(positions)
+    if tables is None:
         return reference_cut_modules(positions)
     flat, batch_shape = flatten_batch(positions)
-    cut = _cut_from_differences(_differences(flat, span), span)
-    return cut.reshape(*batch_shape, cut.shape[-1])
+    cut = _cut(tables, _differences(tables, batch_last_keys(flat, tables.span)))
+    return cut.T.reshape(*batch_shape, tables.n)
 
 
 def valid_action_mask(positions: torch.Tensor) -> torch.Tensor:
     """The full action mask ``(*batch, 48 n + 1)``: types A, B and C, no-op last (always valid)."""
-    span = coordinate_span(positions.shape[-2], positions)
-    if span > MAX_TABLE_SPAN:
+    tables = _tables_for(positions)
+    if tables is None:
         return reference_valid_action_mask(positions)
     flat, batch_shape = flatten_batch(positions)
-    return table_action_mask(flat, span).reshape(*batch_shape, -1)
+    return mask_from_keys(tables, batch_last_keys(flat, tables.span)).reshape(*batch_shape, num_actions(tables.n))
 
 
 def is_connected(positions: torch.Tensor) -> torch.Tensor:
@@ -193,17 +191,20 @@ def is_connected(positions: torch.Tensor) -> torch.Tensor:
     return (reach[:, 0, :] > 0).all(-1).reshape(batch_shape)
 
 
+@functools.lru_cache(maxsize=32)
+def _displacements(n: int, device: torch.device) -> torch.Tensor:
+    return action_displacements(n).reshape(MOVES_PER_MODULE * n + 1, n * 3).to(device)
+
+
 def apply_actions(positions: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """Apply one global action per configuration and re-centre on module 0.
 
-    ``positions (*batch, n, 3)``, ``actions (*batch,)`` int; validity is not checked here.
+    ``positions (*batch, n, 3)``, ``actions (*batch,)`` int; validity is not checked here
+    (actions from ``48 n`` up are the no-op). One gather of every module's displacement
+    (:func:`~msrs_torchrl.lattice.tables.action_displacements`, re-centred for a module 0
+    at the origin), then the shift by module 0's own position.
     """
     n = positions.shape[-2]
-    actions = actions.long()
-    noop = actions >= MOVES_PER_MODULE * n
-    module = torch.where(noop, 0, actions // MOVES_PER_MODULE)
-    move = torch.where(noop, 0, actions % MOVES_PER_MODULE)
-    displacement = MOVE_DISPLACEMENTS.to(positions.device)[move] * (~noop)[..., None]
-    one_hot = torch.nn.functional.one_hot(module, n)
-    moved = positions + one_hot[..., None] * displacement[..., None, :]
-    return moved - moved[..., :1, :]
+    index = actions.long().clamp(max=MOVES_PER_MODULE * n).reshape(-1)
+    step = _displacements(n, positions.device).index_select(0, index).view(*actions.shape, n, 3)
+    return positions + step - positions[..., :1, :]

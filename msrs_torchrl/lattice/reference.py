@@ -1,4 +1,5 @@
-"""The reference lattice: the first, direct implementation of the mask, cut modules and distance.
+"""The reference lattice: the first, direct implementation of the mask, cut modules, distance,
+moves and goal growth.
 
 Kept for three reasons: it is the ground truth the table-driven functions of
 :mod:`~msrs_torchrl.lattice.moves` and :mod:`~msrs_torchrl.lattice.distance` are tested
@@ -9,7 +10,8 @@ next to the new path (``MSRSEnv(..., reference_lattice=True)``).
 * mask: every pairwise offset is scattered into a 48-slot occupancy vector per module, and
   one matmul with +1 / -1 weights decides the pivot and swept-volume rules of all 48 moves;
 * cut modules: ``n - 2`` batched reachability hops (float matmuls) per removed module;
-* distance: the subset dynamic programme with the batch first, ``(B, subsets)``.
+* distance: the subset dynamic programme with the batch first, ``(B, subsets)``;
+* applying actions (one-hot) and the random-growth goal generator (on cells, not keys).
 """
 
 from __future__ import annotations
@@ -17,19 +19,24 @@ from __future__ import annotations
 import torch
 
 from msrs_torchrl.lattice.geometry import (
+    FACES,
+    MOVE_DISPLACEMENTS,
     MOVES_PER_MODULE,
     REQUIRED_OCCUPIED,
     SWEPT_OFFSETS,
     SWEPT_WEIGHTS,
+    cell_keys,
     flatten_batch,
 )
-from msrs_torchrl.lattice.tables import subset_dp_tables
+from msrs_torchrl.lattice.tables import DP_MAX_MODULES, subset_dp_tables
 
 __all__ = [
     "reference_valid_move_mask",
     "reference_cut_modules",
     "reference_valid_action_mask",
     "reference_assignment_distance",
+    "reference_apply_actions",
+    "reference_random_growth_goals",
     "relative_offsets",
     "face_adjacency",
     "cut_from_adjacency",
@@ -145,8 +152,64 @@ def reference_assignment_distance(
     return best[:, 0].reshape(batch_shape)
 
 
-#: Above this many modules the subset dynamic programme (2^n states) is replaced by scipy.
-DP_MAX_MODULES = 12
+def reference_apply_actions(positions: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """Apply one global action per configuration and re-centre on module 0 (one-hot form)."""
+    n = positions.shape[-2]
+    actions = actions.long()
+    noop = actions >= MOVES_PER_MODULE * n
+    module = torch.where(noop, 0, actions // MOVES_PER_MODULE)
+    move = torch.where(noop, 0, actions % MOVES_PER_MODULE)
+    displacement = MOVE_DISPLACEMENTS.to(positions.device)[move] * (~noop)[..., None]
+    one_hot = torch.nn.functional.one_hot(module, n)
+    moved = positions + one_hot[..., None] * displacement[..., None, :]
+    return moved - moved[..., :1, :]
+
+
+def reference_random_growth_goals(
+    num_modules: int,
+    batch: int,
+    generator: torch.Generator | None = None,
+    avoid: torch.Tensor | None = None,
+    device: torch.device | str = "cpu",
+) -> torch.Tensor:
+    """The paper's goal generator, batched: grow from the origin by picking an existing cell
+    uniformly and a face uniformly, adding the neighbour if it is new, until n cells.
+
+    Goals that match ``avoid`` (``(n, 3)`` or ``(batch, n, 3)``, e.g. the start) are redrawn.
+    Returns ``(batch, n, 3)`` with the origin first. The first implementation, on cells.
+    """
+    gen_device = generator.device if generator is not None else torch.device("cpu")
+    cells = torch.zeros(batch, num_modules, 3, dtype=torch.int64, device=gen_device)
+    count = torch.ones(batch, dtype=torch.int64, device=gen_device)
+    faces = FACES.to(gen_device)
+    slots = torch.arange(num_modules, device=gen_device)
+    rows = torch.arange(batch, device=gen_device)
+    todo = torch.ones(batch, dtype=torch.bool, device=gen_device)
+    while True:
+        growing = todo & (count < num_modules)
+        if not growing.any():
+            if avoid is None:
+                break
+            again = _same_sets(cells, avoid.to(gen_device).expand_as(cells)) & todo
+            todo = again
+            if not again.any():
+                break
+            cells[again] = 0
+            count[again] = 1
+            continue
+        pick = (torch.rand(batch, generator=generator, device=gen_device) * count).long()
+        face = torch.randint(6, (batch,), generator=generator, device=gen_device)
+        candidate = cells[rows, pick] + faces[face]
+        present = ((cells == candidate[:, None, :]).all(-1) & (slots < count[:, None])).any(-1)
+        add = growing & ~present
+        target = count.clamp(max=num_modules - 1)
+        cells[rows[add], target[add]] = candidate[add]
+        count = count + add.long()
+    return cells.to(device)
+
+
+def _same_sets(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return (cell_keys(a).sort(dim=-1).values == cell_keys(b).sort(dim=-1).values).all(-1)
 
 
 def scipy_assignment_distance(cost: torch.Tensor) -> torch.Tensor:

@@ -64,36 +64,54 @@ def random_growth_goals(
     uniformly and a face uniformly, adding the neighbour if it is new, until n cells.
 
     Goals that match ``avoid`` (``(n, 3)`` or ``(batch, n, 3)``, e.g. the start) are redrawn.
-    Returns ``(batch, n, 3)`` with the origin first.
+    Returns ``(batch, n, 3)`` with the origin first. Cells are handled as keys (one int64
+    each, empty slots -1), so a growth round is a few ``(batch, n)`` operations; the draws
+    are those of :func:`~msrs_torchrl.lattice.reference.reference_random_growth_goals`.
     """
     gen_device = generator.device if generator is not None else torch.device("cpu")
-    cells = torch.zeros(batch, num_modules, 3, dtype=torch.int64, device=gen_device)
+    origin, face_steps = _growth_constants(gen_device)
+    # Batch last, (n, batch): every operation runs along contiguous rows of the batch. Row n
+    # takes the writes of the environments that add nothing this round.
+    empty = torch.full((num_modules + 1, 1), -1, dtype=torch.int64, device=gen_device)
+    empty[0] = origin
+    keys = empty.expand(-1, batch).clone()
+    cells = keys[:num_modules]
     count = torch.ones(batch, dtype=torch.int64, device=gen_device)
-    faces = FACES.to(gen_device)
-    slots = torch.arange(num_modules, device=gen_device)
-    rows = torch.arange(batch, device=gen_device)
     todo = torch.ones(batch, dtype=torch.bool, device=gen_device)
+    avoid_keys = None if avoid is None else cell_keys(avoid.to(gen_device)).reshape(-1, num_modules).T[None]
     while True:
         growing = todo & (count < num_modules)
         if not growing.any():
-            if avoid is None:
+            if avoid_keys is None:
                 break
-            again = matches_goal(cells, avoid.to(gen_device).expand_as(cells)) & todo
+            # n distinct keys each among the n avoided ones: the same set
+            again = (cells[:, None, :] == avoid_keys).any(1).all(0) & todo
             todo = again
             if not again.any():
                 break
-            cells[again] = 0
+            keys[:, again] = empty
             count[again] = 1
             continue
         pick = (torch.rand(batch, generator=generator, device=gen_device) * count).long()
         face = torch.randint(6, (batch,), generator=generator, device=gen_device)
-        candidate = cells[rows, pick] + faces[face]
-        present = ((cells == candidate[:, None, :]).all(-1) & (slots < count[:, None])).any(-1)
-        add = growing & ~present
-        target = count.clamp(max=num_modules - 1)
-        cells[rows[add], target[add]] = candidate[add]
-        count = count + add.long()
-    return cells.to(device)
+        candidate = cells.gather(0, pick[None]) + face_steps.index_select(0, face)  # (1, batch)
+        add = growing > (cells == candidate).any(0)  # growing and not present
+        keys.scatter_(0, torch.where(add, count, num_modules)[None], candidate)
+        count += add
+    return _cells_of_keys(cells.T.contiguous()).to(device)
+
+
+@functools.lru_cache(maxsize=8)
+def _growth_constants(device: torch.device) -> tuple[int, torch.Tensor]:
+    """The origin's cell key and the key steps of the six faces."""
+    origin = int(cell_keys(torch.zeros(3, dtype=torch.int64)))
+    return origin, (cell_keys(FACES) - origin).to(device)
+
+
+def _cells_of_keys(keys: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`~msrs_torchrl.lattice.geometry.cell_keys`, ``(...) -> (..., 3)``."""
+    places = torch.tensor([KEY_BASE * KEY_BASE, KEY_BASE, 1], device=keys.device)
+    return torch.div(keys[..., None], places, rounding_mode="floor") % KEY_BASE - KEY_OFFSET
 
 
 def random_configurations(
@@ -128,15 +146,7 @@ def all_shapes(num_modules: int) -> torch.Tensor:
         row, col = fresh.nonzero(as_tuple=True)
         grown = torch.cat([keys[row], neighbours[row, col][:, None]], dim=1).sort(dim=1).values
         keys = torch.unique(grown, dim=0)
-    cells = torch.stack(
-        [
-            keys // (KEY_BASE * KEY_BASE) - KEY_OFFSET,
-            keys // KEY_BASE % KEY_BASE - KEY_OFFSET,
-            keys % KEY_BASE - KEY_OFFSET,
-        ],
-        dim=-1,
-    )
-    return origin_first(cells)  # so that a shape doubles as a labelled configuration
+    return origin_first(_cells_of_keys(keys))  # so that a shape doubles as a labelled configuration
 
 
 def uniform_shape_goals(

@@ -7,7 +7,14 @@ Used by training (``msrs_torchrl.training``) and by loading a trained policy
 
 from msrs_torchrl.networks.distributions import LOG_PROB_FLOOR, MaskedCategorical
 from msrs_torchrl.networks.factorised import ModuleFactorisedNet
-from msrs_torchrl.networks.heads import NEG_INF, NETWORK_KINDS, actor_network, build_network, make_actor, make_qvalue
+from msrs_torchrl.networks.heads import (
+    NEG_INF,
+    NETWORK_KINDS,
+    actor_network,
+    build_network,
+    make_actor,
+    make_qvalue,
+)
 from msrs_torchrl.networks.mlp import GoalConditionedMLP, feature_size, goal_features
 
 __all__ = ["MaskedCategorical", "LOG_PROB_FLOOR", "GoalConditionedMLP", "ModuleFactorisedNet", "NETWORK_KINDS", "build_network", "goal_features", "feature_size", "make_actor", "make_qvalue", "actor_network", "NEG_INF"]
