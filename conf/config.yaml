@@ -18,8 +18,8 @@ resume: null              # a run directory to continue from its checkpoints/las
 env:
   num_modules: 4          # modules in the satellite
   max_steps: 16           # steps per episode (16 for 4 modules, 25 for 6)
-  goal_sampler: growth    # growth: the paper's random growth; uniform: uniform over all shapes
-  start: line             # line: the paper's straight line along y; random: random configurations
+  goal_sampler: growth    # growth: the paper's random growth; uniform: uniform over all shapes; mixed: either, 1/2 each
+  start: line             # line: the paper's straight line along y; random: random configurations; mixed: either, 1/2 each
   episodes_per_goal: 10   # a new goal every this many episodes per environment (10 / 15)
   distance_scale: 40.0    # shaped reward = (D(s,g) - D(s',g)) / distance_scale
   success_reward: 10.0    # reward for reaching the goal

@@ -507,3 +507,18 @@ def test_start_positions_wrong_shape_and_batch():
         MSRSEnv(4, start="given", start_positions=LINE4.expand(2, 4, 3))
     with pytest.raises(TypeError, match="start_positions"):
         MSRSEnv(4, start="given", start_positions="line")
+
+
+def test_mixed_starts_and_goals_draw_from_both_distributions():
+    env = MSRSEnv(5, batch_size=(400,), start="mixed", goal_sampler="mixed", episodes_per_goal=1, seed=0)
+    td = env.reset()
+    line = lattice.line_configuration(5)
+    from_line = (td["positions"] == line).flatten(1).all(-1).float().mean()
+    assert 0.4 < float(from_line) < 0.6
+    again = MSRSEnv(5, batch_size=(400,), start="mixed", goal_sampler="mixed", episodes_per_goal=1, seed=0).reset()
+    assert torch.equal(again["desired_goal"], td["desired_goal"]) and torch.equal(again["positions"], td["positions"])
+    assert not lattice.matches_goal(td["positions"], td["desired_goal"]).any()
+    from torchrl.envs import ActionMask, TransformedEnv
+
+    rollout = TransformedEnv(env, ActionMask()).rollout(5, break_when_any_done=False)
+    assert rollout.shape == torch.Size([400, 5])

@@ -49,10 +49,12 @@ class MSRSEnv(EnvBase):
         num_modules: modules in the satellite (>= 2).
         batch_size: environments stepped together.
         max_steps: step limit per episode (the paper: 16 for 4 modules, 25 for 6).
-        goal_sampler: ``"growth"`` (the paper's random growth) or ``"uniform"`` (uniform
-            over every cell set of n face-connected cells that contains the origin).
+        goal_sampler: ``"growth"`` (the paper's random growth), ``"uniform"`` (uniform
+            over every cell set of n face-connected cells that contains the origin) or
+            ``"mixed"`` (each goal from either with probability 1/2).
         start: ``"line"`` (the paper's line along y), ``"random"`` (a random labelled
-            configuration) or ``"given"`` (``start_positions`` for every environment).
+            configuration), ``"mixed"`` (either with probability 1/2) or ``"given"``
+            (``start_positions`` for every environment).
         start_positions: the configuration for ``start="given"``.
         episodes_per_goal: a new goal is drawn after this many episodes of an environment
             (the published code: 10 for 4 modules, 15 for 6).
@@ -146,7 +148,7 @@ class MSRSEnv(EnvBase):
         self._steps = torch.zeros(flat, dtype=torch.int64, device=self.device)
         self._episodes_on_goal = torch.full(flat, episodes_per_goal, dtype=torch.int64, device=self.device)
         self._mask = torch.zeros(*flat, self.num_actions, dtype=torch.bool, device=self.device)
-        fixed_start = None if start == "random" else self.start_positions
+        fixed_start = self.start_positions if start in ("line", "given") else None
         self._lattice = make_lattice(self.reference_lattice, n, self._num_envs, self.device, fixed_start)
         self._generator = torch.Generator()
         self._set_seed(seed)
@@ -260,7 +262,7 @@ class MSRSEnv(EnvBase):
             self._positions[idx] = starts
             self._goals[idx] = goals
             self._steps[idx] = 0
-            fixed = given_positions is None and self.start != "random"
+            fixed = given_positions is None and self.start in ("line", "given")
             distance, mask = self._lattice.reset(idx, starts, goals, fixed)
             self._distance[idx] = distance
             if self.reference_lattice:

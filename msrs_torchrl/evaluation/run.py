@@ -110,7 +110,7 @@ def evaluate(cfg: DictConfig, default_out_dir: Path | None = None) -> dict:
         goals_per_round = pairs[0].shape[0]
     else:
         pairs_path = None
-        goal_source = f"{c['goal_sampler']} goals from {'the line' if c['start'] == 'line' else 'random starts'}"
+        goal_source = f"{c['goal_sampler']} goals from {'the line' if c['start'] == 'line' else c['start'] + ' starts'}"
         goals_per_round = c["goals"]
 
     out_dir = Path(to_absolute_path(str(c["out_dir"]))) if c["out_dir"] else default_out_dir

@@ -10,10 +10,11 @@ import torch
 from msrs_torchrl.lattice.distance import matches_goal
 from msrs_torchrl.lattice.geometry import FACES, KEY_BASE, KEY_OFFSET, cell_keys
 
-#: Goal distributions: the paper's random growth, or uniform over every shape.
-GOAL_SAMPLERS = ("growth", "uniform")
-#: Start distributions: the paper's line, or random labelled configurations.
-START_SAMPLERS = ("line", "random")
+#: Goal distributions: the paper's random growth, uniform over every shape, or a mixture of the
+#: two (each goal from either with probability 1/2).
+GOAL_SAMPLERS = ("growth", "uniform", "mixed")
+#: Start distributions: the paper's line, random labelled configurations, or a mixture of the two.
+START_SAMPLERS = ("line", "random", "mixed")
 
 
 def origin_first(cells: torch.Tensor) -> torch.Tensor:
@@ -29,8 +30,17 @@ def sample_goals(
     """``count`` goals from ``sampler`` (one of :data:`GOAL_SAMPLERS`), none matching ``avoid``."""
     if sampler not in GOAL_SAMPLERS:
         raise ValueError(f"goal sampler must be one of {GOAL_SAMPLERS}, got {sampler!r}")
+    if sampler == "mixed":  # both drawn for every row, one kept: batched, same draws every time
+        growth = random_growth_goals(num_modules, count, generator=generator, avoid=avoid)
+        uniform = uniform_shape_goals(num_modules, count, generator=generator, avoid=avoid)
+        return torch.where(_coin(count, generator)[:, None, None], growth, uniform)
     draw = random_growth_goals if sampler == "growth" else uniform_shape_goals
     return draw(num_modules, count, generator=generator, avoid=avoid)
+
+
+def _coin(count: int, generator: torch.Generator | None) -> torch.Tensor:
+    device = generator.device if generator is not None else torch.device("cpu")
+    return (torch.rand(count, generator=generator, device=device) < 0.5).cpu()
 
 
 def sample_starts(
@@ -39,9 +49,12 @@ def sample_starts(
     """``count`` start configurations from ``sampler`` (one of :data:`START_SAMPLERS`)."""
     if sampler not in START_SAMPLERS:
         raise ValueError(f"start sampler must be one of {START_SAMPLERS}, got {sampler!r}")
-    if sampler == "random":
-        return random_configurations(num_modules, count, generator=generator)
-    return line_configuration(num_modules).expand(count, -1, -1).clone()
+    if sampler == "line":
+        return line_configuration(num_modules).expand(count, -1, -1).clone()
+    starts = random_configurations(num_modules, count, generator=generator)
+    if sampler == "mixed":
+        starts[_coin(count, generator)] = line_configuration(num_modules)
+    return starts
 
 
 def line_configuration(num_modules: int) -> torch.Tensor:
