@@ -294,21 +294,24 @@ def test_sigkill_between_checkpoints_then_resume_logs_each_epoch_once(tmp_path):
     CSV then has each epoch once and the counters equal an uninterrupted run's."""
     run_dir = tmp_path / "killed"
     args = [*TINY, "epochs=8", "checkpoint.every=3", "gradient_steps_per_epoch=24"]
-    env = {**os.environ, "PYTHONWARNINGS": "ignore", "OMP_NUM_THREADS": "1"}
-    process = subprocess.Popen(
-        [sys.executable, str(ROOT / "train.py"), *args, f"hydra.run.dir={run_dir}"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-    )
-    success_log = run_dir / "msrs_sac" / "scalars" / "success_rate.csv"
-    deadline = time.monotonic() + 240
-    while time.monotonic() < deadline and process.poll() is None:
-        if success_log.exists() and len(success_log.read_text().splitlines()) >= 4:
-            process.send_signal(signal.SIGKILL)
-            break
-        time.sleep(0.01)
-    _, stderr = process.communicate(timeout=60)
+    env = {**os.environ, "PYTHONWARNINGS": "default", "OMP_NUM_THREADS": "1"}
+    stderr_path = tmp_path / "killed.stderr"  # a file: the resource tracker outlives the run and writes to it
+    with stderr_path.open("w") as stderr_file:
+        process = subprocess.Popen(
+            [sys.executable, str(ROOT / "train.py"), *args, f"hydra.run.dir={run_dir}"],
+            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=stderr_file, text=True, env=env,
+        )
+        success_log = run_dir / "msrs_sac" / "scalars" / "success_rate.csv"
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and process.poll() is None:
+            if success_log.exists() and len(success_log.read_text().splitlines()) >= 4:
+                process.send_signal(signal.SIGKILL)
+                break
+            time.sleep(0.01)
+        process.wait(timeout=60)
     assert process.returncode == -signal.SIGKILL, "the run ended before it could be killed"
-    assert "leaked semaphore" not in stderr
+    time.sleep(2)  # the resource tracker reports leaks a moment after its parent died
+    assert "leaked semaphore" not in stderr_path.read_text()
     checkpointed = load_checkpoint(run_dir / "checkpoints" / "last.pt", training=True)["counters"]["epoch"]
     assert checkpointed < max(logged_steps(run_dir, "success_rate")), "no epoch logged after the checkpoint"
 

@@ -109,7 +109,10 @@ def make_her_replay_buffer(
         **sampler_kwargs,
     )
     return TensorDictReplayBuffer(
-        storage=storage if storage is not None else LazyTensorStorage(capacity),
+        # compilable: counters as tensors rather than multiprocessing values, whose semaphores the
+        # resource tracker reports as leaked when a run is killed (this buffer is never shared).
+        storage=storage if storage is not None else LazyTensorStorage(capacity, compilable=True),
+        compilable=True,
         sampler=sampler,
         batch_size=batch_size,
         transform=transform,
