@@ -9,7 +9,6 @@ import torch
 import tqdm
 
 from msrs_torchrl import lattice
-from msrs_torchrl.config import MODES
 from msrs_torchrl.evaluation.pairs import draw_pairs
 from msrs_torchrl.evaluation.rollout import run_episodes
 from msrs_torchrl.evaluation.statistics import mean, summarise_mode
@@ -57,7 +56,7 @@ def evaluate_policy(
     goal_sampler: str = "growth",
     start: str = "line",
     pairs: tuple[torch.Tensor, torch.Tensor] | None = None,
-    modes=MODES,
+    modes=("sampled", "greedy"),
     planner: bool = True,
     latency_goals: int = 10,
     invalid_action: str = "raise",
@@ -80,8 +79,8 @@ def evaluate_policy(
     * ``latency``: single-goal plan time of the policy (one goal per batch) per mode.
 
     ``pairs`` (``starts, goals`` of ``(P, n, 3)``) replaces the generated goals: every round
-    runs all pairs (rounds then differ only in the sampled actions). ``modes`` may also hold
-    ``loop_free`` and ``search`` (policy-guided beam search of ``beam_width``; see
+    runs all pairs (rounds then differ only in the sampled actions). ``modes`` may be any of
+    :data:`~msrs_torchrl.config.MODES`: besides the default two, ``loop_free`` and ``search`` (policy-guided beam search of ``beam_width``; see
     :func:`~msrs_torchrl.evaluation.run_episodes`).
     """
     generator = torch.Generator().manual_seed(int(seed))

@@ -155,7 +155,7 @@ def final_check(cfg: DictConfig, policy, device: str = "cpu") -> dict[str, float
         return {}
     result = evaluate_policy(
         policy, num_modules=cfg.env.num_modules, max_steps=cfg.env.max_steps, rounds=1, goals=cfg.eval.goals,
-        seed=cfg.seed + 10_000, goal_sampler=cfg.env.goal_sampler, start=cfg.env.start, planner=False,
+        seed=cfg.seed + 10_000, goal_sampler=cfg.env.goal_sampler, start=cfg.env.start, modes=("sampled", "greedy"), planner=False,
         latency_goals=0, invalid_action=invalid_action_mode(cfg.mask.enabled), device=device,
     )
     return {mode: summary["success_rate"]["mean"] for mode, summary in result["summary"].items()}
