@@ -329,3 +329,12 @@ def test_sigkill_between_checkpoints_then_resume_logs_each_epoch_once(tmp_path):
     counters = [load_checkpoint(d / "checkpoints" / "last.pt")["counters"] for d in (run_dir, reference)]
     for key in ("epoch", "frames", "gradient_steps", "actor_updates"):
         assert counters[0][key] == counters[1][key], key
+
+
+def test_compile_option_trains_and_its_policy_loads(tmp_path):
+    from msrs_torchrl.checkpoint import load_policy
+
+    results = train_tiny(tmp_path, "epochs=1", "compile=true")
+    assert results["epochs"] == 1
+    policy = load_policy(tmp_path / "policy.pt")  # same state-dict keys as without compile
+    assert policy.num_modules == 3

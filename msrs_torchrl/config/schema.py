@@ -175,6 +175,7 @@ class TrainConfig:
     threads: int = threads_key()
     epochs: int = at_least(1)
     gradient_steps_per_epoch: int = at_least(0)
+    compile: bool = no_check()
     resume: Any = no_check()  # None or a run directory
     env: EnvConfig = field(default_factory=EnvConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)

@@ -71,6 +71,9 @@ def make_models(cfg: DictConfig, action_spec, device: str = "cpu"):
         n, num_actions, action_spec, masked=False, module=network
     )
     qvalue = make_qvalue(n, num_actions, module=build_network(n, num_actions, cfg.network))
+    if cfg.compile:  # in place: the state dicts (and so the checkpoints) keep their keys
+        network.compile()
+        qvalue.module.compile()
     return policy.to(device), loss_actor.to(device), qvalue.to(device)
 
 
