@@ -14,7 +14,8 @@ buffer from a collector with it, and times as medians over ``--repeats`` (the gr
   every step) against ``LeanDiscreteSACLoss`` on an actor step and on a critic step;
 - ``gradient step``: sample + losses + backward + Adam + delayed actor and target updates,
   averaged over an even number of steps (half of them actor steps): previous (TorchRL's
-  distribution and loss, Adam per tensor) against today's ``SACUpdate`` (lean loss, fused Adam).
+  distribution and loss, Adam per tensor) against today's ``SACUpdate`` (lean loss, fused Adam),
+  and today's against the same with ``compile=true`` (after its warm-up, which is printed).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
+import time
 from pathlib import Path
 
 import torch
@@ -102,7 +104,7 @@ def bench_preset(n: int, repeats: int) -> None:
                        cfg.loss.actor_update_every, cfg.loss.target_update_every)
     batch = buffer.sample()
 
-    def old_step(step=[0]):  # noqa: B006  (a counter kept across calls)
+    def old_step(step=[0, 0]):  # noqa: B006  (step and actor-update counters kept across calls)
         losses = old_loss(buffer.sample())
         actor_step = step[0] % cfg.loss.actor_update_every == 0
         total = losses["loss_qvalue"] + (losses["loss_actor"] + losses["loss_alpha"] if actor_step else 0)
@@ -113,12 +115,33 @@ def bench_preset(n: int, repeats: int) -> None:
         if actor_step:
             old_optimizers["actor"].step()
             old_optimizers["alpha"].step()
-        old_target.step()
+            step[1] += 1
+            if step[1] % cfg.loss.target_update_every == 0:
+                old_target.step()
         step[0] += 1
 
     def new_step(step=[0]):  # noqa: B006
         update(buffer.sample(), step[0])
         step[0] += 1
+
+    # compile=true: the same networks and loss state, compiled in place
+    compiled_cfg = cfg.copy()
+    compiled_cfg.compile = True
+    compiled_policy, compiled_actor, compiled_q = make_models(compiled_cfg, env.action_spec)
+    actor_network(compiled_policy).load_state_dict(actor_network(policy).state_dict())
+    compiled_loss, compiled_target = make_loss(compiled_cfg, compiled_actor, compiled_q, env.base_env.num_actions)
+    compiled_loss.load_state_dict(lean.state_dict())
+    compiled_update = SACUpdate(compiled_loss, make_optimizers(cfg, compiled_loss), compiled_target, Counters(),
+                                cfg.loss.actor_update_every, cfg.loss.target_update_every)
+
+    def compiled_step(step=[0]):  # noqa: B006
+        compiled_update(buffer.sample(), step[0])
+        step[0] += 1
+
+    began = time.perf_counter()
+    for _ in range(2 * cfg.loss.actor_update_every):  # both kinds of step, compiled once each
+        compiled_step()
+    print(f"{n:>6} {cfg.buffer.batch_size:>6} {'compile=true warm-up (s)':<34} {'':>9} {time.perf_counter() - began:>9.2f}")
 
     median, mean = statistics.median, statistics.mean
     rows = [
@@ -127,6 +150,7 @@ def bench_preset(n: int, repeats: int) -> None:
         ("loss forward, critic step", lambda: old_loss(batch.clone()), lambda: lean(batch.clone(), actor_step=False), median),
         # the mean over whole pairs of steps: half of them update the actor
         ("gradient step (sample + update)", old_step, new_step, mean),
+        ("  today vs today with compile=true", new_step, compiled_step, mean),
     ]
     repeats = repeats + repeats % 2
     for name, old, new, reduce in rows:
