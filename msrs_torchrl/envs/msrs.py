@@ -201,9 +201,6 @@ class MSRSEnv(EnvBase):
 
     # ------------------------------------------------------------------ reset
 
-    def _flat(self, tensor: torch.Tensor, trailing: int) -> torch.Tensor:
-        return tensor.reshape(self._num_envs, *tensor.shape[tensor.dim() - trailing :])
-
     def _draw_goals(self, count: int, avoid: torch.Tensor) -> torch.Tensor:
         if self.reference_lattice and self.goal_sampler == "growth":  # the first implementation, same draws
             goals = reference.reference_random_growth_goals(self.num_modules, count, self._generator, avoid=avoid.cpu())
@@ -212,8 +209,8 @@ class MSRSEnv(EnvBase):
         return goals.to(self.device)
 
     def _draw_starts(self, count: int) -> torch.Tensor:
-        if self.start == "given" or (self.start == "line" and not self.reference_lattice):
-            return self.start_positions.to(self.device).expand(count, -1, -1).clone()  # no draws
+        if self.start in ("line", "given"):  # the line is start_positions too; neither draws
+            return self.start_positions.to(self.device).expand(count, -1, -1).clone()
         return lattice.sample_starts(self.start, self.num_modules, count, self._generator).to(self.device)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:

@@ -81,7 +81,8 @@ def run_episodes(
     actions = torch.full((num, max_steps), -1, dtype=torch.int64)
     noop = lattice.noop_action(n)
     plans = _search_plans(policy, starts, goals, max_steps, beam_width) if mode == "search" else None
-    visited = configuration_hash(td["positions"])[:, None]
+    loop_free = mode == "loop_free"
+    visited = configuration_hash(td["positions"])[:, None] if loop_free else None
     exploration = ExplorationType.RANDOM if mode == "sampled" else ExplorationType.DETERMINISTIC
     with set_exploration_type(exploration):
         for t in range(max_steps):
@@ -89,7 +90,7 @@ def run_episodes(
             previous = td["positions"]
             if mode == "search":
                 action = torch.where(plans[:, t] >= 0, plans[:, t], noop)
-            elif mode == "loop_free":
+            elif loop_free:
                 log_probs = policy_log_probs(policy, previous.to(device), td["desired_goal"].to(device),
                                              td["action_mask"].to(device)).cpu()
                 action = loop_free_actions(log_probs, td["action_mask"], previous, visited)
@@ -100,7 +101,8 @@ def run_episodes(
             td["action"] = action
             actions[:, t] = torch.where(active, action, -1)
             td = env.step(td)["next"]
-            visited = torch.cat([visited, configuration_hash(td["positions"])[:, None]], dim=1)
+            if loop_free:
+                visited = torch.cat([visited, configuration_hash(td["positions"])[:, None]], dim=1)
             moves += ((td["positions"] != previous).flatten(1).any(-1) & active).long()
             reached = td["terminated"].squeeze(-1) & active
             steps[reached] = t + 1
