@@ -26,7 +26,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from msrs_torchrl.config import exit_on_error, module_overrides, register_configs
+from msrs_torchrl.config import check_launcher, exit_on_error, module_overrides, register_configs
 from msrs_torchrl.evaluation import format_table
 from msrs_torchrl.evaluation.run import evaluate
 
@@ -47,4 +47,5 @@ def main(cfg: DictConfig) -> dict:
 
 if __name__ == "__main__":
     sys.argv = module_overrides(sys.argv, key="num_modules")
+    exit_on_error(lambda: check_launcher(sys.argv[1:]))
     main()

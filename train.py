@@ -3,6 +3,7 @@
     python train.py                      # 4 modules, the paper's settings
     python train.py modules=6            # 6 modules
     python train.py -m seed=0,1,2 modules=4,6
+    python train.py -m hydra/launcher=joblib seed=0,1     # jobs in parallel (pip install -e '.[sweep]')
     python train.py resume=outputs/2026-12-12/10-00-00   # continue a killed run, in its directory
 
 The run itself is :func:`msrs_torchrl.training.train`; this script is Hydra, the choice
@@ -22,7 +23,9 @@ from msrs_torchrl.checkpoint import load_checkpoint
 from msrs_torchrl.config import (
     TrainConfig,
     apply_runtime,
+    check_launcher,
     exit_on_error,
+    launcher_threads,
     module_overrides,
     register_configs,
     register_resolvers,
@@ -61,6 +64,8 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     validate_config(cfg)
     overrides = [o for o in HydraConfig.get().overrides.task if not o.startswith("hydra.")]
     cfg, state = resolve_resume(cfg, overrides)
+    if cfg.threads == 0 and (split := launcher_threads(HydraConfig.get().launcher)) is not None:
+        cfg.threads = split  # parallel sweep jobs share the cores instead of each taking all
     apply_runtime(cfg.device, cfg.threads)
     print(f"run directory: {run_dir}" + (" (resumed)" if state is not None else ""), flush=True)
     results = train(cfg, run_dir, state)
@@ -77,4 +82,5 @@ def main(cfg: DictConfig) -> dict:
 
 if __name__ == "__main__":
     sys.argv = module_overrides(sys.argv)
+    exit_on_error(lambda: check_launcher(sys.argv[1:]))
     main()

@@ -1,6 +1,13 @@
-"""The README's results table, from training run directories and their evaluations.
+"""The README's results table, from training run directories and their evaluations; or a
+whole Hydra multirun sweep as one table.
 
     python benchmarks/results_table.py RUN_DIR:EVAL_DIR [RUN_DIR:EVAL_DIR ...]
+    python benchmarks/results_table.py --sweep multirun/2026-12-13/12-00-00 [--eval rounds=5 ...]
+
+``--sweep DIR``: evaluates every finished run of the sweep that has no
+``evaluation/evaluation.json`` yet (``evaluate.py``'s code; ``--eval`` passes its overrides,
+e.g. ``rounds=5 goals=100 protocol=general``), prints one row per setting of the swept
+overrides (mean ± std over seeds) and draws ``DIR/sweep.png`` (success against the swept value).
 
 ``RUN_DIR`` is a train.py run directory (its ``results.json`` and CSV log give the training
 wall time, env steps and gradient steps); ``EVAL_DIR`` holds the ``evaluation.json`` that
@@ -60,10 +67,34 @@ def row(run_dir: Path, eval_dir: Path) -> str:
     )
 
 
+def sweep_table(sweep_dir: Path, eval_overrides: list[str]) -> None:
+    import tqdm
+
+    from msrs_torchrl.evaluation.sweep import format_sweep, summarise_sweep
+    from msrs_torchrl.figures import plot_sweep
+
+    runs, evaluated, keys, rows = summarise_sweep(
+        sweep_dir, eval_overrides, progress=lambda todo: tqdm.tqdm(todo, desc="evaluating runs")
+    )
+    print(f"{len(runs)} runs in {sweep_dir} ({evaluated} evaluated now); swept: {', '.join(keys) or 'nothing but seeds'}")
+    print(format_sweep(keys, rows))
+    print(f"figure: {plot_sweep(keys, rows, sweep_dir / 'sweep.png')}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("pairs", nargs="+", help="RUN_DIR:EVAL_DIR")
+    parser.add_argument("pairs", nargs="*", help="RUN_DIR:EVAL_DIR")
+    parser.add_argument("--sweep", type=Path, help="a Hydra multirun directory: evaluate its runs, one row per setting")
+    parser.add_argument("--eval", nargs="*", default=[], metavar="KEY=VALUE", help="evaluate.py overrides for --sweep")
     args = parser.parse_args()
+    if args.sweep is not None:
+        try:
+            sweep_table(args.sweep, args.eval)
+        except ValueError as err:
+            parser.exit(2, f"error: {err}\n")
+        return
+    if not args.pairs:
+        parser.error("give RUN_DIR:EVAL_DIR pairs or --sweep DIR")
     print("| modules | setting | seed | success, sampled | success, greedy | mean moves sampled / greedy vs optimal | training wall time | env steps | gradient steps | paper (sampled) |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for pair in args.pairs:

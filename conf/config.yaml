@@ -29,6 +29,7 @@ env:
 collector:
   episodes_per_epoch: 200 # "batch number": parallel environments; frames per epoch = this x max_steps
   init_random_frames: 0   # uniformly random (valid) actions before the policy takes over
+  workers: 1              # collector processes (TorchRL's MultiSyncCollector when > 1); each steps episodes_per_epoch / workers environments
 
 network:
   kind: mlp               # mlp: the paper's MLP over flat features; factorised: a module-factorised encoder (any n)
@@ -69,7 +70,7 @@ mask:
   in_loss: true           # also mask inside the loss (false: only while collecting, as published)
 
 logger:
-  backend: csv            # csv, tensorboard or none
+  backend: csv            # csv, tensorboard, wandb (offline, pip install -e '.[wandb]'), mlflow (local files, '.[mlflow]') or none
   exp_name: msrs_sac      # experiment name in the logs
   progress: true          # progress bar with the success rate
 

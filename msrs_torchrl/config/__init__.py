@@ -1,5 +1,5 @@
 """Configuration: typed schemas (:mod:`.schema`), their checks (:mod:`.validation`) and the
-command-line plumbing both scripts share (:mod:`.cli`)."""
+command-line plumbing both scripts share (:mod:`.cli`), the sweep launchers (:mod:`.launchers`)."""
 
 from msrs_torchrl.config.cli import (
     CONF_DIR,
@@ -10,6 +10,7 @@ from msrs_torchrl.config.cli import (
     register_resolvers,
     remove_if_only_hydra,
 )
+from msrs_torchrl.config.launchers import check_launcher, launcher_threads
 from msrs_torchrl.config.schema import (
     MODES,
     PROTOCOLS,
@@ -41,4 +42,6 @@ __all__ = [
     "apply_runtime",
     "exit_on_error",
     "remove_if_only_hydra",
+    "check_launcher",
+    "launcher_threads",
 ]

@@ -26,8 +26,9 @@ __all__ = ["TrainConfig", "EvaluateConfig", "register_configs", "MODES", "PROTOC
 MODES = ("sampled", "greedy", "loop_free", "search")
 #: Test protocols of ``evaluate.py``: (start sampler, goal sampler).
 PROTOCOLS = {"paper": ("line", "growth"), "general": ("random", "uniform")}
-#: ``logger.backend`` choices: TorchRL's CSV and TensorBoard loggers, or none.
-LOGGER_BACKENDS = ("csv", "tensorboard", "none")
+#: ``logger.backend`` choices: TorchRL's loggers (wandb offline and mlflow to local files
+#: are optional extras), or none.
+LOGGER_BACKENDS = ("csv", "tensorboard", "wandb", "mlflow", "none")
 
 
 def _key(check: Callable[[Any], bool] | None = None, rule: str = "", **kwargs) -> Any:
@@ -89,6 +90,7 @@ class EnvConfig:
 class CollectorConfig:
     episodes_per_epoch: int = at_least(1)
     init_random_frames: int = at_least(0)
+    workers: int = at_least(1)
 
 
 @dataclass

@@ -6,7 +6,8 @@
 * :mod:`.statistics` -- confidence intervals and per-mode summaries;
 * :mod:`.protocol` -- :func:`evaluate_policy`, the paper's test protocol next to the exact planner;
 * :mod:`.report` -- :func:`format_table`, the terminal table;
-* :mod:`.run` -- :func:`evaluate`, what ``evaluate.py`` runs (JSON and figures).
+* :mod:`.run` -- :func:`evaluate`, what ``evaluate.py`` runs (JSON and figures);
+* :mod:`.sweep` -- :func:`summarise_sweep`, a multirun's runs evaluated and grouped in one table.
 """
 
 from msrs_torchrl.evaluation.pairs import draw_pairs, load_pairs_file

@@ -2,7 +2,8 @@
 
 * :func:`plot_training_curves` -- training curves of runs, overlaid (``python -m msrs_torchrl.figures curves``);
 * :func:`plot_reconfiguration`, :func:`animate_reconfiguration` -- a reconfiguration as 3D cubes, PNG and GIF;
-* :func:`plot_evaluation_summary` -- success per round and extra moves over the optimum.
+* :func:`plot_evaluation_summary` -- success per round and extra moves over the optimum;
+* :func:`plot_sweep` -- success against the swept value of a multirun.
 """
 
 from msrs_torchrl.figures import style  # noqa: F401  (selects the Agg backend first)
@@ -14,6 +15,7 @@ from msrs_torchrl.figures.curves import (
 )
 from msrs_torchrl.figures.reconfiguration import animate_reconfiguration, plot_reconfiguration
 from msrs_torchrl.figures.summary import plot_evaluation_summary
+from msrs_torchrl.figures.sweep import plot_sweep
 
 __all__ = [
     "CURVE_METRICS",
@@ -23,4 +25,5 @@ __all__ = [
     "plot_reconfiguration",
     "animate_reconfiguration",
     "plot_evaluation_summary",
+    "plot_sweep",
 ]

@@ -16,6 +16,7 @@ from msrs_torchrl.training.demonstrations import (
     collect_demonstrations,
 )
 from msrs_torchrl.training.factories import (
+    as_rows,
     make_buffer,
     make_collector,
     make_demo_buffer,
@@ -23,6 +24,7 @@ from msrs_torchrl.training.factories import (
     make_loss,
     make_models,
     make_optimizers,
+    worker_seed,
 )
 from msrs_torchrl.training.her import STRATEGIES, HindsightRelabel
 from msrs_torchrl.training.loop import final_check, train, training_stats
@@ -44,6 +46,8 @@ __all__ = [
     "make_demo_buffer",
     "make_optimizers",
     "make_collector",
+    "as_rows",
+    "worker_seed",
     "SACUpdate",
     "train",
     "final_check",

@@ -5,12 +5,15 @@ sota-implementations order (logger, seed, env, model, loss, buffer, optimisers, 
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 
+import numpy as np
 import torch
 from omegaconf import DictConfig
-from torchrl.collectors import Collector
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import ActionMask, Compose, RewardSum, TransformedEnv
 from torchrl.envs.utils import ExplorationType
@@ -31,6 +34,8 @@ __all__ = [
     "make_demo_buffer",
     "make_optimizers",
     "make_collector",
+    "worker_seed",
+    "as_rows",
 ]
 
 
@@ -166,11 +171,25 @@ def make_optimizers(cfg: DictConfig, loss: LeanDiscreteSACLoss) -> dict[str, tor
     }
 
 
-def make_collector(cfg: DictConfig, env, policy, epochs: int, device: str = "cpu", random_frames: int = 0) -> Collector:
+def worker_seed(seed: int, worker: int, epoch: int) -> int:
+    """Seed of collector worker ``worker``'s environments in a run of ``seed`` started (or
+    resumed) at ``epoch``: distinct streams for every (seed, worker, epoch), unlike sums."""
+    return int(np.random.SeedSequence([seed, worker, epoch]).generate_state(1)[0])
+
+
+def make_collector(
+    cfg: DictConfig, env, policy, epochs: int, device: str = "cpu", random_frames: int = 0, done_epochs: int = 0
+) -> Collector | MultiSyncCollector:
+    """TorchRL's collector of ``epochs`` batches of ``episodes_per_epoch x max_steps`` frames.
+
+    ``collector.workers > 1``: a :class:`~torchrl.collectors.MultiSyncCollector` whose worker
+    processes each build their own environment of ``episodes_per_epoch / workers`` parallel
+    episodes (seeded by :func:`worker_seed`; ``env`` is then only the main process's spec
+    holder) and run one torch thread each; its batches ``[workers, B / workers, T]`` are
+    returned as ``[B, T]`` rows by :func:`as_rows`.
+    """
     frames_per_batch = cfg.collector.episodes_per_epoch * cfg.env.max_steps
-    return Collector(
-        env,
-        policy,
+    common = dict(
         frames_per_batch=frames_per_batch,
         total_frames=frames_per_batch * epochs,
         init_random_frames=random_frames or None,
@@ -179,7 +198,23 @@ def make_collector(cfg: DictConfig, env, policy, epochs: int, device: str = "cpu
         # never continues an episode from an earlier batch.
         reset_at_each_iter=True,
         policy_device=device,
-        env_device="cpu",
-        storing_device="cpu",
+        env_device=device,
+        storing_device="cpu",  # the replay buffer (and its HER transform) live in host memory
         auto_register_policy_transforms=False,
     )
+    workers = cfg.collector.workers
+    if workers == 1:
+        return Collector(env, policy, **common)
+    per_worker = cfg.collector.episodes_per_epoch // workers
+    factories = [
+        functools.partial(make_env, cfg, per_worker, worker_seed(cfg.seed, i, done_epochs), device)
+        for i in range(workers)
+    ]
+    return MultiSyncCollector(
+        factories, policy, cat_results="stack", num_threads=max(1, torch.get_num_threads()), num_sub_threads=1, **common
+    )
+
+
+def as_rows(data: TensorDictBase) -> TensorDictBase:
+    """A collector batch as ``[B, T]`` rows (a multi-worker batch is ``[workers, B / workers, T]``)."""
+    return data.reshape(-1, data.shape[-1]) if data.ndim > 2 else data

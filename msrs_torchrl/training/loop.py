@@ -30,6 +30,7 @@ from msrs_torchrl.evaluation import evaluate_policy
 from msrs_torchrl.networks import actor_network
 from msrs_torchrl.training.buffers import tag_rows
 from msrs_torchrl.training.factories import (
+    as_rows,
     make_buffer,
     make_collector,
     make_demo_buffer,
@@ -59,8 +60,9 @@ def train(cfg: DictConfig, run_dir: Path, resume_state: dict | None = None) -> d
     device = cfg.device
     done_epochs = resume_state["counters"]["epoch"] if resume_state is not None else 0
     logger = make_logger(cfg, run_dir, done_epochs)  # Logger
+    log.info("device %s, %d torch threads, %d collector worker(s)", device, torch.get_num_threads(), cfg.collector.workers)
     torch.manual_seed(cfg.seed)  # Seed
-    env = make_env(cfg, cfg.collector.episodes_per_epoch, seed=cfg.seed)  # Env
+    env = make_env(cfg, cfg.collector.episodes_per_epoch, seed=cfg.seed, device=device)  # Env
     base_env = env.base_env
     policy, loss_actor, qvalue = make_models(cfg, env.action_spec, device)  # Model
     loss, target_updater = make_loss(cfg, loss_actor, qvalue, base_env.num_actions, device)  # Loss
@@ -89,7 +91,7 @@ def train(cfg: DictConfig, run_dir: Path, resume_state: dict | None = None) -> d
         log.info("nothing to do: %d of %d epochs already done", counters.epoch, cfg.epochs)
         return {"epochs": counters.epoch, "success_rate": None}
     random_frames = cfg.collector.init_random_frames if counters.frames == 0 else 0
-    collector = make_collector(cfg, env, policy, remaining, device, random_frames)  # Collector
+    collector = make_collector(cfg, env, policy, remaining, device, random_frames, counters.epoch)  # Collector
 
     # Loop
     network = actor_network(policy)
@@ -98,6 +100,7 @@ def train(cfg: DictConfig, run_dir: Path, resume_state: dict | None = None) -> d
     bar = tqdm.tqdm(total=cfg.epochs, initial=counters.epoch, disable=not cfg.logger.progress, desc="epochs")
     collect_began = time.perf_counter()
     for data in collector:
+        data = as_rows(data)
         collect_time = time.perf_counter() - collect_began
         buffer.extend(tag_rows(data, counters.epoch).reshape(-1))
         counters.frames += data.numel()
