@@ -37,7 +37,7 @@ register_configs()
 register_resolvers()
 
 # Settings a resumed run may change; everything else comes from the checkpoint's config.
-RESUME_OVERRIDABLE = ("epochs", "threads", "device", "logger.progress", "resume")
+RESUME_OVERRIDABLE = ("epochs", "time_limit_min", "threads", "device", "logger.progress", "resume")
 
 
 def resolve_resume(cfg: DictConfig, overrides: list[str]) -> tuple[DictConfig, dict | None]:

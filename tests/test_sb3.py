@@ -88,3 +88,27 @@ def test_dqn_with_her_trains_on_the_goal_view():
     obs = env.reset()
     action, _ = model.predict(obs, deterministic=True)
     assert np.asarray(action).shape == (1,)
+
+
+def test_peers_benchmark_evaluates_sb3_models_with_our_evaluation_code():
+    """benchmarks/peers.py's adapter: an SB3 model as a policy for run_episodes, masked
+    (MaskablePPO: never an action outside the mask) and unmasked (DQN's no-ops)."""
+    import importlib.util
+    from pathlib import Path
+
+    from msrs_torchrl.evaluation import draw_pairs, run_episodes
+
+    sb3_contrib = pytest.importorskip("sb3_contrib")
+    spec = importlib.util.spec_from_file_location("peers", Path(__file__).resolve().parents[1] / "benchmarks" / "peers.py")
+    peers = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(peers)
+    starts, goals = draw_pairs(4, 32, torch.Generator().manual_seed(0))
+    env = gymnasium.make("msrs_torchrl/MSRS-v0", num_modules=4)
+    ppo = sb3_contrib.MaskablePPO("MultiInputPolicy", env, n_steps=64, batch_size=32, seed=0)
+    for mode in ("sampled", "greedy"):
+        # invalid_action="raise": an action outside the mask would stop the episode batch
+        result = run_episodes(peers.SB3Policy(ppo, masked=True), starts, goals, 16, mode=mode, invalid_action="raise")
+        assert result.success.shape == (32,) and (result.actions[:, 0] >= 0).all()
+    dqn = _her_dqn(learning_starts=10_000)
+    result = run_episodes(peers.SB3Policy(dqn, masked=False), starts, goals, 8, mode="greedy", invalid_action="noop")
+    assert result.actions.shape == (32, 8)

@@ -338,3 +338,28 @@ def test_compile_option_trains_and_its_policy_loads(tmp_path):
     assert results["epochs"] == 1
     policy = load_policy(tmp_path / "policy.pt")  # same state-dict keys as without compile
     assert policy.num_modules == 3
+
+
+def test_time_limit_stops_after_the_epoch_that_crosses_it_and_checkpoints_there(tmp_path):
+    results = train_tiny(tmp_path, "epochs=50", "time_limit_min=0.0001", "checkpoint.every=10")
+    assert results["epochs"] == 1 and results["stopped_by_time_limit"] is True
+    state = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=False)
+    assert state["counters"]["epoch"] == 1 and (tmp_path / "policy.pt").is_file()
+
+
+def test_on_epoch_hook_sees_every_epoch_and_its_time_is_not_training_time(tmp_path):
+    import time
+
+    seen = []
+
+    def hook(counters, policy):
+        seen.append((counters.epoch, counters.frames))
+        assert policy is not None
+        time.sleep(1.5)
+
+    cfg = composed(*TINY, "epochs=2")
+    results = train(cfg, tmp_path, on_epoch=hook)
+    frames = cfg.collector.episodes_per_epoch * cfg.env.max_steps
+    assert seen == [(1, frames), (2, 2 * frames)]
+    assert results["stopped_by_time_limit"] is False
+    assert results["train_wall_time_s"] < 3.0  # the hook slept 3 s in all

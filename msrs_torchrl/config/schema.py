@@ -176,6 +176,7 @@ class TrainConfig:
     device: str = device_key()
     threads: int = threads_key()
     epochs: int = at_least(1)
+    time_limit_min: float = at_least(0)
     gradient_steps_per_epoch: int = at_least(0)
     compile: bool = no_check()
     resume: Any = no_check()  # None or a run directory

@@ -10,12 +10,14 @@ import json
 import logging
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
 import tqdm
 from omegaconf import DictConfig
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
 
 from msrs_torchrl.checkpoint import (
     Counters,
@@ -51,11 +53,20 @@ log = logging.getLogger("train")
 tqdm.tqdm.set_lock(threading.RLock())
 
 
-def train(cfg: DictConfig, run_dir: Path, resume_state: dict | None = None) -> dict:
+def train(
+    cfg: DictConfig, run_dir: Path, resume_state: dict | None = None,
+    on_epoch: Callable[[Counters, TensorDictModule], None] | None = None,
+) -> dict:
     """Train from a validated config into ``run_dir``; ``resume_state`` (a training
     checkpoint of the same config) continues that run. Writes ``checkpoints/last.pt`` every
     ``checkpoint.every`` epochs and at the end, then ``policy.pt`` and ``results.json``;
-    returns the results (counters, demonstration statistics, final success rates)."""
+    returns the results (counters, demonstration statistics, final success rates).
+
+    Training ends after ``epochs`` epochs, or after the first epoch that ends past
+    ``time_limit_min`` minutes of training wall time (``results["stopped_by_time_limit"]``).
+    ``on_epoch(counters, policy)`` runs after every epoch (e.g. an evaluation on fixed goals);
+    its own time is left out of the training wall time.
+    """
     run_dir = Path(run_dir)
     device = cfg.device
     done_epochs = resume_state["counters"]["epoch"] if resume_state is not None else 0
@@ -118,6 +129,11 @@ def train(cfg: DictConfig, run_dir: Path, resume_state: dict | None = None) -> d
         train_time = time.perf_counter() - train_began
         counters.epoch += 1
         counters.wall_time = start_wall + time.perf_counter() - began
+        if on_epoch is not None:
+            hook_began = time.perf_counter()
+            on_epoch(counters, policy)
+            began += time.perf_counter() - hook_began  # the hook's time is not training time
+        out_of_time = bool(cfg.time_limit_min) and counters.wall_time >= 60 * cfg.time_limit_min
         if cfg.gradient_steps_per_epoch:
             metrics.update({key: float(value.detach()) for key, value in last.items()})
             metrics["gradient_steps_per_s"] = cfg.gradient_steps_per_epoch / max(train_time, 1e-9)
@@ -128,19 +144,22 @@ def train(cfg: DictConfig, run_dir: Path, resume_state: dict | None = None) -> d
                 logger.log_scalar(key, value, step=counters.epoch)
         bar.update(1)
         bar.set_postfix(success=f"{metrics.get('success_rate', float('nan')):.3f}", alpha=f"{metrics.get('alpha', float('nan')):.3f}")
-        if counters.epoch % cfg.checkpoint.every == 0 or counters.epoch == cfg.epochs:
+        if counters.epoch % cfg.checkpoint.every == 0 or counters.epoch == cfg.epochs or out_of_time:
             save_checkpoint(run_dir / "checkpoints" / "last.pt", cfg, network, loss, optimizers, counters, base_env)
             if cfg.checkpoint.save_buffer:
                 buffer.dumps(str(run_dir / "checkpoints" / "buffer"))
             log.info("epoch %d/%d: %s; checkpoint saved", counters.epoch, cfg.epochs,
                      ", ".join(f"{k}={metrics[k]:.4g}" for k in ("success_rate", "alpha") if k in metrics))
+        if out_of_time:
+            log.info("time limit of %g min reached after epoch %d", cfg.time_limit_min, counters.epoch)
+            break
         collector.update_policy_weights_()
         collect_began = time.perf_counter()
     bar.close()
     collector.shutdown()
 
     results = {"epochs": counters.epoch, "frames": counters.frames, "gradient_steps": counters.gradient_steps,
-               "train_wall_time_s": counters.wall_time, **demo_stats}
+               "train_wall_time_s": counters.wall_time, "stopped_by_time_limit": counters.epoch < cfg.epochs, **demo_stats}
     for mode, rate in final_check(cfg, policy, device).items():
         results[f"eval_success_{mode}"] = rate
         if logger is not None:
