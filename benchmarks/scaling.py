@@ -1,0 +1,202 @@
+"""Exact planning against learned planning by module count: time per plan, success, moves.
+
+    python benchmarks/scaling.py --modules 4 6 8 9 10 --goals 20 --time-limit 30 \
+        --checkpoint 4=pretrained/modules4.pt 6=pretrained/modules6.pt 8=pretrained/modules8.pt
+
+For each n: ``--goals`` random-growth goals from the line (the paper's protocol, seeded). The
+exact planner (``msrs_torchrl.planning.shortest_path``, bidirectional BFS) plans each in a
+worker process that is killed at ``--time-limit`` seconds; once ``--give-up`` plans in a row
+hit the limit, the remaining goals of that n (and every larger n) are not tried, and the table
+says so. A policy given for n by ``--checkpoint n=PATH`` plans every goal by loop-free greedy
+rollout and by policy-guided beam search (``--beam-width``, at most the preset's horizon of
+moves), one goal at a time (latency, not batch throughput). Moves are compared with the
+optimum where the exact planner finished; where it did not, with the best plan any method
+found (an upper bound on the optimum, so the ratio there is a lower bound). Prints a
+Markdown table, writes ``--out``/scaling.json and scaling.png (time per plan against n, log
+scale).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+from msrs_torchrl import lattice
+from msrs_torchrl.checkpoint import load_policy
+from msrs_torchrl.envs import default_max_steps
+from msrs_torchrl.figures.style import plt, save_figure
+from msrs_torchrl.planning import PathNotFoundError, policy_rollout, policy_search, shortest_path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _exact_worker(start, goal):
+    torch.set_num_threads(1)
+    began = time.perf_counter()
+    plan = shortest_path(start, goal)
+    return plan, time.perf_counter() - began
+
+
+def _one_move_goal(start: torch.Tensor) -> torch.Tensor:
+    action = int(lattice.valid_action_mask(start[None])[0, :-1].nonzero()[0, 0])
+    return lattice.apply_actions(start[None], torch.tensor([action]))[0]
+
+
+class ExactPlanner:
+    """Exact plans in a worker process, each killed at ``time_limit`` seconds. The worker is
+    warmed up (imports, the n-module tables) by an untimed one-move plan first."""
+
+    def __init__(self, time_limit: float):
+        self.time_limit = time_limit
+        self.ctx = mp.get_context("spawn")
+        self.pool = self.ctx.Pool(1)
+        self.warm: set[int] = set()
+
+    def __call__(self, start, goal):
+        n = start.shape[0]
+        if n not in self.warm:
+            self.pool.apply_async(_exact_worker, (start, _one_move_goal(start))).get()
+            self.warm.add(n)
+        job = self.pool.apply_async(_exact_worker, (start, goal))
+        try:
+            return job.get(timeout=self.time_limit)
+        except mp.TimeoutError:
+            self.pool.terminate()  # the only way to stop a search in flight
+            self.pool = self.ctx.Pool(1)
+            self.warm.clear()
+            return None, self.time_limit
+
+    def close(self):
+        self.pool.terminate()
+
+
+def _timed(fn):
+    began = time.perf_counter()
+    try:
+        result = fn()
+    except PathNotFoundError:
+        result = None
+    return result, time.perf_counter() - began
+
+
+def _valid(start, goal, plan) -> bool:
+    state = start.clone()
+    for action in plan:
+        if not bool(lattice.valid_action_mask(state[None])[0, action]):
+            return False
+        state = lattice.apply_actions(state[None], torch.tensor([action]))[0]
+    return bool(lattice.matches_goal(state, goal))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--modules", type=int, nargs="+", default=[4, 6, 8, 9, 10])
+    parser.add_argument("--goals", type=int, default=20)
+    parser.add_argument("--time-limit", type=float, default=30.0, help="seconds per exact plan")
+    parser.add_argument("--give-up", type=int, default=3, help="stop exact planning after this many time-outs in a row")
+    parser.add_argument("--checkpoint", nargs="*", default=[], metavar="N=PATH")
+    parser.add_argument("--beam-width", type=int, default=512)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    checkpoints = {}
+    for item in args.checkpoint:
+        n, _, path = item.partition("=")
+        if not n.isdigit() or not path:
+            parser.error(f"--checkpoint takes N=PATH, got {item!r}")
+        checkpoints[int(n)] = load_policy(path, num_modules=int(n))
+
+    exact = ExactPlanner(args.time_limit)
+    rows, exact_gave_up = [], False
+    for n in args.modules:
+        gen = torch.Generator().manual_seed(args.seed + n)
+        start = lattice.line_configuration(n)
+        goals = lattice.sample_goals("growth", n, args.goals, gen, avoid=start.expand(args.goals, -1, -1))
+        horizon = default_max_steps(n)
+        methods: dict[str, dict] = {}
+        times, plans, timeouts = [], [], 0
+        tried = 0
+        if not exact_gave_up:
+            for goal in goals:
+                plan, seconds = exact(start, goal)
+                tried += 1
+                times.append(seconds)
+                plans.append(plan)
+                timeouts = timeouts + 1 if plan is None else 0
+                if timeouts >= args.give_up:
+                    exact_gave_up = True
+                    break
+        methods["exact"] = {"tried": tried, "solved": sum(p is not None for p in plans), "times": times,
+                            "moves": [len(p) if p is not None else None for p in plans]}
+        print(f"n={n}: exact {methods['exact']['solved']}/{tried} within {args.time_limit:g} s", flush=True)
+        policy = checkpoints.get(n)
+        if policy is not None:
+            policy_search(policy, start, _one_move_goal(start), beam_width=args.beam_width, max_depth=1)  # warm-up
+            for name, fn in (
+                ("loop-free greedy", lambda g: policy_rollout(policy, start, g, max_steps=horizon, loop_free=True)),
+                (f"policy search (beam {args.beam_width})",
+                 lambda g: policy_search(policy, start, g, beam_width=args.beam_width, max_depth=horizon)),
+            ):
+                out = [_timed(lambda g=g: fn(g)) for g in goals]
+                found = [p if p is not None and _valid(start, g, p) else None for (p, _), g in zip(out, goals)]
+                methods[name] = {"tried": len(goals), "solved": sum(p is not None for p in found),
+                                 "times": [t for _, t in out], "moves": [len(p) if p is not None else None for p in found]}
+                print(f"n={n}: {name} {methods[name]['solved']}/{len(goals)}", flush=True)
+        # Reference length per goal: the exact optimum, else the shortest plan any method found.
+        reference, exact_ref = [], []
+        for i in range(len(goals)):
+            exact_moves = methods["exact"]["moves"][i] if i < len(methods["exact"]["moves"]) else None
+            found = [m["moves"][i] for m in methods.values() if i < len(m["moves"]) and m["moves"][i] is not None]
+            reference.append(exact_moves if exact_moves is not None else (min(found) if found else None))
+            exact_ref.append(exact_moves is not None)
+        for name, m in methods.items():
+            pairs = [(mv, ref) for mv, ref in zip(m["moves"], reference) if mv is not None and ref]
+            ratio = statistics.fmean(mv / ref for mv, ref in pairs) if pairs else None
+            rows.append({"n": n, "method": name, "tried": m["tried"], "goals": len(goals), "solved": m["solved"],
+                         "mean_s": statistics.fmean(m["times"]) if m["times"] else None,
+                         "max_s": max(m["times"]) if m["times"] else None,
+                         "moves_over_reference": ratio, "reference": "exact" if all(exact_ref) else "best found"})
+    exact.close()
+
+    print(f"\n{args.goals} random-growth goals from the line per n, 1 thread, exact plans killed at "
+          f"{args.time_limit:g} s:\n")
+    print("| modules | method | success | time per plan, mean / max | moves / optimum |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        if r["tried"] == 0:
+            print(f"| {r['n']} | {r['method']} | not tried (gave up at a smaller n) | – | – |")
+            continue
+        note = "" if r["tried"] == r["goals"] else f" (stopped after {r['tried']}: {args.give_up} time-outs in a row)"
+        ratio = "–" if r["moves_over_reference"] is None else f"{r['moves_over_reference']:.3f}" + ("" if r["reference"] == "exact" else " (vs best found)")
+        print(f"| {r['n']} | {r['method']} | {r['solved']}/{r['tried']}{note} | {r['mean_s']:.3g} s / {r['max_s']:.3g} s | {ratio} |")
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "scaling.json").write_text(json.dumps({"settings": {k: str(v) for k, v in vars(args).items()}, "rows": rows}, indent=1))
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for i, name in enumerate(dict.fromkeys(r["method"] for r in rows)):
+        pts = [(r["n"], r["mean_s"], r["max_s"]) for r in rows if r["method"] == name and r["tried"]]
+        if not pts:
+            continue
+        ns, means, maxes = zip(*pts)
+        ax.plot(ns, means, marker="o", color=f"C{i}", label=f"{name}, mean")
+        ax.plot(ns, maxes, marker="^", ls="--", color=f"C{i}", alpha=0.6, label=f"{name}, max")
+    ax.axhline(args.time_limit, color="grey", ls=":", lw=0.8, label=f"exact time limit ({args.time_limit:g} s)")
+    ax.set_yscale("log")
+    ax.set_xlabel("modules")
+    ax.set_ylabel("time per plan (s, log scale)")
+    ax.set_title("Exact against learned planning (1 thread)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    print(f"\nwrote {args.out / 'scaling.json'} and {save_figure(fig, args.out / 'scaling.png')}")
+
+
+if __name__ == "__main__":
+    main()
