@@ -40,6 +40,7 @@ network:
   width: 128              # factorised: token width
   layers: 2               # factorised: transformer blocks
   heads: 4                # factorised: attention heads (must divide width)
+  init_from: null         # start from another run's networks (policy.pt or checkpoints/last.pt); factorised: from any module count
 
 loss:
   gamma: 0.98             # discount

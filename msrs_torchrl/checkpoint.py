@@ -28,6 +28,7 @@ __all__ = [
     "save_checkpoint",
     "load_checkpoint",
     "restore_training_state",
+    "initialise_from",
     "load_policy",
     "policy_from_state",
 ]
@@ -112,6 +113,35 @@ def load_checkpoint(path: str | os.PathLike, training: bool = False) -> dict:
     return state
 
 
+def initialise_from(path, loss, network: torch.nn.Module, num_modules: int, kind: str) -> str:
+    """Start a new run from another run's networks (``network.init_from``): the actor of a
+    policy file (into ``network``, the run's actor network), or the actor, critics and
+    target critics of a training checkpoint (into ``loss``); alpha, the optimisers and the
+    counters start afresh. A module-factorised network may come from a run at another module
+    count (a curriculum over n); an MLP's shapes depend on n, so it must come from the same
+    n. Returns what was loaded, for the log."""
+    state = load_checkpoint(path)
+    cfg = state["config"]
+    their_kind = cfg.get("network", {}).get("kind", "mlp")
+    their_n = int(cfg["env"]["num_modules"])
+    if their_kind != kind:
+        raise ValueError(f"network.init_from={path}: a {their_kind} network cannot start a network.kind={kind} run")
+    if kind != "factorised" and their_n != num_modules:
+        raise ValueError(
+            f"network.init_from={path}: an {kind} network trained for {their_n} modules cannot start a "
+            f"{num_modules}-module run (its sizes depend on n; network.kind=factorised does not)"
+        )
+    try:
+        if "loss" in state:
+            networks = {k: v for k, v in state["loss"].items() if "network_params" in k}
+            loss.load_state_dict({**loss.state_dict(), **networks}, strict=True)
+            return f"actor, critics and target critics of {path} ({their_n} modules)"
+        network.load_state_dict(state["actor"])
+        return f"actor of {path} ({their_n} modules)"
+    except (RuntimeError, ValueError, KeyError) as err:
+        raise CheckpointError(f"network.init_from={path}: its weights do not fit this run's networks: {err}") from err
+
+
 def restore_training_state(state: dict, loss, optimizers: dict, env) -> Counters:
     """Load a training checkpoint's loss, optimisers and random states into a freshly built
     run (same config); returns its counters."""
@@ -147,12 +177,18 @@ def policy_from_state(
     """:func:`load_policy` for a checkpoint dict already read by :func:`load_checkpoint`."""
     cfg = state["config"]
     try:
-        n = int(cfg["env"]["num_modules"])
+        trained_n = int(cfg["env"]["num_modules"])
+        kind = cfg["network"].get("kind", "mlp")
+    except (KeyError, TypeError, ValueError, AttributeError) as err:
+        raise CheckpointError(f"checkpoint {path}: its config lacks or mangles {err}") from err
+    if num_modules is not None and trained_n != num_modules and kind != "factorised":
+        raise ValueError(f"checkpoint {path} was trained for {trained_n} modules, but {num_modules} modules were asked for")
+    # A module-factorised network's weights do not depend on n: it runs at any module count.
+    n = trained_n if num_modules is None else int(num_modules)
+    try:
         network = build_network(n, lattice.num_actions(n), cfg["network"])
     except (KeyError, TypeError, ValueError) as err:
         raise CheckpointError(f"checkpoint {path}: its config lacks or mangles {err}") from err
-    if num_modules is not None and n != num_modules:
-        raise ValueError(f"checkpoint {path} was trained for {n} modules, but {num_modules} modules were asked for")
     policy = make_actor(n, lattice.num_actions(n), masked=masked, module=network)
     try:
         actor_network(policy).load_state_dict(state["actor"])
@@ -160,4 +196,5 @@ def policy_from_state(
         raise CheckpointError(f"checkpoint {path}: actor weights do not fit its config: {err}") from err
     policy.config = cfg
     policy.num_modules = n
+    policy.trained_num_modules = trained_n
     return policy.to(device).eval()

@@ -82,3 +82,53 @@ def test_a_tiny_factorised_run_learns_three_modules(tmp_path):
     validate_config(cfg)
     results = train(cfg, tmp_path)
     assert results["eval_success_sampled"] >= 0.8, results
+
+
+TINY_RUN = ["collector.episodes_per_epoch=8", "gradient_steps_per_epoch=2", "buffer.batch_size=32", "buffer.slice_len=8",
+            "eval.goals=4", "logger.progress=false", "threads=1", "epochs=1"]
+FACTORISED = ["network.kind=factorised", "network.width=32", "network.layers=1", "network.heads=4"]
+
+
+def test_a_factorised_run_starts_from_one_at_another_module_count_and_runs_at_any_n(tmp_path):
+    from msrs_torchrl.checkpoint import initialise_from
+    from msrs_torchrl.training import make_env, make_loss, make_models
+
+    train(compose_config("config", ["modules=3", *TINY_RUN, *FACTORISED]), tmp_path / "m3")
+    # A 4-module run built afresh, then initialised from the 3-module run: same weights.
+    cfg = compose_config("config", ["modules=4", *TINY_RUN, *FACTORISED, f"network.init_from={tmp_path / 'm3' / 'checkpoints' / 'last.pt'}"])
+    validate_config(cfg)
+    env = make_env(cfg, 2, seed=0)
+    policy, loss_actor, qvalue = make_models(cfg, env.action_spec)
+    loss, _ = make_loss(cfg, loss_actor, qvalue, env.base_env.num_actions)
+    what = initialise_from(cfg.network.init_from, loss, actor_network(policy), 4, "factorised")
+    assert what.startswith("actor, critics and target critics")
+    saved = torch.load(tmp_path / "m3" / "checkpoints" / "last.pt", weights_only=False)
+    for key, value in actor_network(policy).state_dict().items():
+        torch.testing.assert_close(value, saved["actor"][key])
+    for key, value in loss.state_dict().items():
+        if "qvalue_network_params" in key:
+            torch.testing.assert_close(value, saved["loss"][key])
+    torch.testing.assert_close(loss.log_alpha.detach(), torch.tensor(cfg.loss.init_log_alpha))  # alpha starts afresh
+    # train() itself takes the option, and the 3-module policy runs (and evaluates) at 5 modules
+    assert train(cfg, tmp_path / "m4")["epochs"] == 1
+    policy5 = load_policy(tmp_path / "m3" / "policy.pt", num_modules=5)
+    assert policy5.num_modules == 5 and policy5.trained_num_modules == 3
+    starts = lattice.sample_starts("random", 5, 4, torch.Generator().manual_seed(0))
+    goals = lattice.sample_goals("growth", 5, 4, torch.Generator().manual_seed(1), avoid=starts)
+    from msrs_torchrl.evaluation import run_episodes
+
+    assert run_episodes(policy5, starts, goals, 8, mode="greedy").success.shape == (4,)
+
+
+def test_init_from_refuses_an_mlp_of_another_size_and_another_kind(tmp_path):
+    train(compose_config("config", ["modules=3", *TINY_RUN, "network.hidden_sizes=[16]"]), tmp_path / "mlp3")
+    path = tmp_path / "mlp3" / "policy.pt"
+    with pytest.raises(ValueError, match="an mlp network trained for 3 modules cannot start a 4-module run"):
+        train(compose_config("config", ["modules=4", *TINY_RUN, "network.hidden_sizes=[16]", f"network.init_from={path}"]), tmp_path / "a")
+    with pytest.raises(ValueError, match="a mlp network cannot start a network.kind=factorised run"):
+        train(compose_config("config", ["modules=3", *TINY_RUN, *FACTORISED, f"network.init_from={path}"]), tmp_path / "b")
+    with pytest.raises(ValueError, match="was trained for 3 modules, but 4 modules were asked for"):
+        load_policy(path, num_modules=4)  # an MLP runs only at its own n
+    # the same size from a policy file: the actor is loaded
+    cfg = compose_config("config", ["modules=3", *TINY_RUN, "network.hidden_sizes=[16]", f"network.init_from={path}"])
+    assert train(cfg, tmp_path / "c")["epochs"] == 1

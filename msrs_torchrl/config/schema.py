@@ -104,6 +104,7 @@ class NetworkConfig:
     width: int = at_least(1)
     layers: int = at_least(1)
     heads: int = at_least(1)
+    init_from: Any = no_check()  # None or a policy file / training checkpoint
 
 
 @dataclass

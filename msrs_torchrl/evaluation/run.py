@@ -18,7 +18,7 @@ from msrs_torchrl import figures as figures_lib
 from msrs_torchrl import lattice
 from msrs_torchrl.checkpoint import load_checkpoint, policy_from_state
 from msrs_torchrl.config import apply_runtime, validate_evaluate_config
-from msrs_torchrl.envs import invalid_action_mode
+from msrs_torchrl.envs import default_max_steps, invalid_action_mode
 from msrs_torchrl.evaluation.pairs import load_pairs_file
 from msrs_torchrl.evaluation.protocol import EVALUATION_FORMAT, evaluate_policy
 from msrs_torchrl.evaluation.rollout import replay_states
@@ -100,7 +100,12 @@ def evaluate(cfg: DictConfig, default_out_dir: Path | None = None) -> dict:
     policy = policy_from_state(state, checkpoint, device, num_modules=c["num_modules"], masked=masked)
     n = policy.num_modules
     invalid_action = invalid_action_mode(masked)
-    max_steps = c["max_steps"] if c["max_steps"] is not None else int(train_cfg["env"]["max_steps"])
+    if c["max_steps"] is not None:
+        max_steps = c["max_steps"]
+    elif n == int(train_cfg["env"]["num_modules"]):
+        max_steps = int(train_cfg["env"]["max_steps"])
+    else:  # a factorised network at another module count: that count's preset horizon
+        max_steps = default_max_steps(n)
 
     pairs = None
     if c["pairs_file"]:
@@ -151,7 +156,7 @@ def evaluate(cfg: DictConfig, default_out_dir: Path | None = None) -> dict:
         "settings": {
             "num_modules": n,
             "max_steps": max_steps,
-            "max_steps_source": "override" if c["max_steps"] is not None else "checkpoint",
+            "max_steps_source": "override" if c["max_steps"] is not None else ("checkpoint" if n == int(train_cfg["env"]["num_modules"]) else "preset of this module count"),
             "rounds": c["rounds"],
             "goals_per_round": goals_per_round,
             "goal_source": goal_source,

@@ -22,6 +22,7 @@ from tensordict.nn import TensorDictModule
 from msrs_torchrl.checkpoint import (
     Counters,
     atomic_save,
+    initialise_from,
     policy_state,
     restore_training_state,
     save_checkpoint,
@@ -87,6 +88,9 @@ def train(
         log.info("demonstrations: %s", json.dumps(demo_stats))
     optimizers = make_optimizers(cfg, loss)  # Optimisers
     counters = Counters()
+    if cfg.network.init_from and resume_state is None:
+        loaded = initialise_from(cfg.network.init_from, loss, actor_network(policy), cfg.env.num_modules, cfg.network.kind)
+        log.info("initialised from the %s", loaded)
     if resume_state is not None:
         counters = restore_training_state(resume_state, loss, optimizers, base_env)
         buffer_file = run_dir / "checkpoints" / "buffer"
