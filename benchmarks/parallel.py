@@ -1,9 +1,11 @@
-"""What a second process buys: collection with 1 and 2 worker processes, and a 2-seed sweep
-with the joblib launcher against one job after the other.
+"""What a second process (or core) buys: collection with 1 and 2 worker processes, a 2-seed
+sweep with the joblib launcher against one job after the other, and a training epoch with 1
+thread, with 2 threads, and with collection overlapped with the updates.
 
     python benchmarks/parallel.py                       # both, 6 modules for collection
     python benchmarks/parallel.py --only collection --modules 6 --batches 8
     python benchmarks/parallel.py --only sweep --sweep-epochs 30
+    python benchmarks/parallel.py --only overlap --modules 6 --overlap-epochs 20
 
 Collection: the preset's collector (``episodes_per_epoch`` environments x ``max_steps`` steps
 a batch, an untrained masked policy, reset at each batch) with ``collector.workers=1`` and
@@ -12,7 +14,11 @@ worker the collection runs in this process on 1 torch thread; with 2, each worke
 steps half of the environments on 1 thread. Sweep: ``train.py -m seed=0,1 modules=4
 epochs=E`` with Hydra's basic launcher (one job after the other, threads=1) and with
 ``hydra/launcher=local2`` (joblib, 2 jobs at once, 1 thread each), wall time of the whole
-command. Needs the ``[sweep]`` extra for the second. Run on an otherwise idle machine.
+command. Needs the ``[sweep]`` extra for the second. Overlap: ``train.py modules=N
+epochs=E`` with ``threads=1``, ``threads=2``, and ``threads=1 collector.sync=false`` (one
+worker process collects the next epoch while this one updates), training wall time per
+epoch from ``results.json`` (start-up included, the final check excluded). Run on an
+otherwise idle machine.
 """
 
 from __future__ import annotations
@@ -60,9 +66,20 @@ def sweep_seconds(launcher: list[str], epochs: int) -> float:
         return time.perf_counter() - began
 
 
+def epoch_seconds(modules: int, epochs: int, overrides: list[str]) -> float:
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, str(ROOT / "train.py"), f"modules={modules}", f"epochs={epochs}", "eval.goals=0",
+               "logger.progress=false", f"hydra.run.dir={tmp}/run", *overrides]
+        subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True)
+        import json
+
+        return json.loads((Path(tmp) / "run" / "results.json").read_text())["train_wall_time_s"] / epochs
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", choices=("collection", "sweep"))
+    parser.add_argument("--only", choices=("collection", "sweep", "overlap"))
+    parser.add_argument("--overlap-epochs", type=int, default=20)
     parser.add_argument("--modules", type=int, default=6)
     parser.add_argument("--batches", type=int, default=6)
     parser.add_argument("--sweep-epochs", type=int, default=30)
@@ -74,6 +91,17 @@ def main() -> None:
         print("|---|---|---|")
         for w, rate in rates.items():
             print(f"| {w} | {rate:,.0f} | {rate / rates[1]:.2f}x |")
+    if args.only in (None, "overlap"):
+        settings = {"1 thread": ["threads=1"], "2 threads": ["threads=2"],
+                    "1 thread + overlapped collection (collector.sync=false)": ["threads=1", "collector.sync=false"]}
+        seconds = {name: epoch_seconds(args.modules, args.overlap_epochs, o) for name, o in settings.items()}
+        epochs = compose_config("config", [f"modules={args.modules}"]).epochs
+        print(f"training, {args.modules}-module preset, {args.overlap_epochs} epochs, wall time per epoch:")
+        print("| setting | s / epoch | vs 1 thread | preset estimate |")
+        print("|---|---|---|---|")
+        base = seconds["1 thread"]
+        for name, sec in seconds.items():
+            print(f"| {name} | {sec:.2f} | {base / sec:.2f}x | {sec * epochs / 60:.1f} min |")
     if args.only in (None, "sweep"):
         one_by_one = sweep_seconds(["threads=1"], args.sweep_epochs)
         parallel = sweep_seconds(["hydra/launcher=local2"], args.sweep_epochs)

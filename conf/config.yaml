@@ -31,6 +31,7 @@ collector:
   episodes_per_epoch: 200 # "batch number": parallel environments; frames per epoch = this x max_steps
   init_random_frames: 0   # uniformly random (valid) actions before the policy takes over
   workers: 1              # collector processes (TorchRL's MultiSyncCollector when > 1); each steps episodes_per_epoch / workers environments
+  sync: true              # false: MultiAsyncCollector, each worker steps whole epochs while the updates run (weights one epoch old)
 
 network:
   kind: mlp               # mlp: the paper's MLP over flat features; factorised: a module-factorised encoder (any n)

@@ -291,3 +291,12 @@ def test_training_on_cuda_runs_the_environment_on_the_device(tmp_path):
     env = make_env(cfg, 8, seed=0, device="cuda")
     assert env.reset()["action_mask"].device.type == "cuda"
     assert train(cfg, tmp_path)["epochs"] == 2
+
+
+def test_asynchronous_collection_overlaps_updates_and_trains(tmp_path):
+    cfg = compose_config("config", [*SMALL, "collector.episodes_per_epoch=8", "collector.sync=false",
+                                    "gradient_steps_per_epoch=4", "buffer.batch_size=32", "buffer.slice_len=8",
+                                    "eval.goals=8", "epochs=3", "collector.workers=3"])
+    validate_config(cfg)  # workers need not divide the episodes: each steps a whole epoch's
+    results = train(cfg, tmp_path)
+    assert results["epochs"] == 3 and results["frames"] == 3 * 8 * cfg.env.max_steps

@@ -91,6 +91,7 @@ class CollectorConfig:
     episodes_per_epoch: int = at_least(1)
     init_random_frames: int = at_least(0)
     workers: int = at_least(1)
+    sync: bool = no_check()
 
 
 @dataclass

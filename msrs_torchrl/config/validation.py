@@ -53,7 +53,7 @@ def validate_config(cfg: DictConfig | TrainConfig) -> None:
           f"must be <= env.max_steps={c.env.max_steps} (slices are cut from one episode's row)")
     check(c.buffer.batch_size % c.buffer.slice_len == 0, "buffer.batch_size",
           f"must be a multiple of buffer.slice_len={c.buffer.slice_len}")
-    check(c.collector.episodes_per_epoch % c.collector.workers == 0, "collector.workers",
+    check(not c.collector.sync or c.collector.episodes_per_epoch % c.collector.workers == 0, "collector.workers",
           f"must divide collector.episodes_per_epoch={c.collector.episodes_per_epoch} (each worker steps an equal share)")
     check(c.network.width % c.network.heads == 0, "network.heads",
           f"must divide network.width={c.network.width} (attention heads split the token width)")

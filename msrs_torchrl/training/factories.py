@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 from tensordict import TensorDictBase
-from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import ActionMask, Compose, RewardSum, TransformedEnv
 from torchrl.envs.utils import ExplorationType
@@ -179,14 +179,17 @@ def worker_seed(seed: int, worker: int, epoch: int) -> int:
 
 def make_collector(
     cfg: DictConfig, env, policy, epochs: int, device: str = "cpu", random_frames: int = 0, done_epochs: int = 0
-) -> Collector | MultiSyncCollector:
+) -> Collector | MultiSyncCollector | MultiAsyncCollector:
     """TorchRL's collector of ``epochs`` batches of ``episodes_per_epoch x max_steps`` frames.
 
     ``collector.workers > 1``: a :class:`~torchrl.collectors.MultiSyncCollector` whose worker
     processes each build their own environment of ``episodes_per_epoch / workers`` parallel
     episodes (seeded by :func:`worker_seed`; ``env`` is then only the main process's spec
     holder) and run one torch thread each; its batches ``[workers, B / workers, T]`` are
-    returned as ``[B, T]`` rows by :func:`as_rows`.
+    returned as ``[B, T]`` rows by :func:`as_rows`. ``collector.sync=false``: a
+    :class:`~torchrl.collectors.MultiAsyncCollector` of ``workers`` processes that each step
+    ``episodes_per_epoch`` environments and send whole epochs, so collection overlaps the
+    updates (with weights one epoch old).
     """
     frames_per_batch = cfg.collector.episodes_per_epoch * cfg.env.max_steps
     common = dict(
@@ -203,6 +206,14 @@ def make_collector(
         auto_register_policy_transforms=False,
     )
     workers = cfg.collector.workers
+    if not cfg.collector.sync:
+        # Each worker steps a whole epoch's environments; every batch it sends is one epoch,
+        # collected while the main process runs the previous epoch's updates.
+        factories = [
+            functools.partial(make_env, cfg, cfg.collector.episodes_per_epoch, worker_seed(cfg.seed, i, done_epochs), device)
+            for i in range(workers)
+        ]
+        return MultiAsyncCollector(factories, policy, num_threads=max(1, torch.get_num_threads()), num_sub_threads=1, **common)
     if workers == 1:
         return Collector(env, policy, **common)
     per_worker = cfg.collector.episodes_per_epoch // workers
