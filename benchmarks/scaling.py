@@ -139,11 +139,13 @@ def main() -> None:
         policy = checkpoints.get(n)
         if policy is not None:
             policy_search(policy, start, _one_move_goal(start), beam_width=args.beam_width, max_depth=1)  # warm-up
-            for name, fn in (
-                ("loop-free greedy", lambda g: policy_rollout(policy, start, g, max_steps=horizon, loop_free=True)),
-                (f"policy search (beam {args.beam_width})",
-                 lambda g: policy_search(policy, start, g, beam_width=args.beam_width, max_depth=horizon)),
-            ):
+            search = f"policy search (beam {args.beam_width})"
+            for name in ("loop-free greedy", search):
+                def fn(g, beam=name == search, policy=policy, start=start, horizon=horizon):
+                    if beam:
+                        return policy_search(policy, start, g, beam_width=args.beam_width, max_depth=horizon)
+                    return policy_rollout(policy, start, g, max_steps=horizon, loop_free=True)
+
                 out = [_timed(lambda g=g: fn(g)) for g in goals]
                 found = [p if p is not None and _valid(start, g, p) else None for (p, _), g in zip(out, goals)]
                 methods[name] = {"tried": len(goals), "solved": sum(p is not None for p in found),
