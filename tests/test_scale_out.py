@@ -241,9 +241,12 @@ def test_sweep_of_an_empty_directory_is_one_clear_error(tmp_path):
 
 
 def test_flat_config_is_one_parameter_per_key():
-    flat = flat_config(compose_config("config", ["modules=3"]))
-    assert flat["env.num_modules"] == 3 and flat["network.hidden_sizes"] == "[256, 256, 256]"
-    assert flat["seed"] == 0 and all("." in k or k in ("seed", "device", "threads", "epochs", "gradient_steps_per_epoch", "compile", "resume") for k in flat)
+    cfg = compose_config("config", ["modules=3"])
+    flat = flat_config(cfg)
+    assert flat["env.num_modules"] == 3 and flat["network.hidden_sizes"] == "[256, 256, 256]" and flat["seed"] == 0
+    assert {k.split(".")[0] for k in flat} == set(cfg.keys())
+    assert all(not isinstance(v, (dict, list)) for v in flat.values())
+    assert len(flat) == sum(len(v) if hasattr(v, "keys") else 1 for v in cfg.values())
 
 
 @pytest.mark.parametrize("backend,module,extra", [("wandb", "wandb", "wandb"), ("mlflow", "mlflow", "mlflow")])
