@@ -25,7 +25,8 @@ def make_logger(cfg: DictConfig, run_dir: Path, done_epochs: int = 0) -> Logger 
       older than the logs); those entries are dropped first, so the resumed run writes each
       of them exactly once.
     - ``wandb``: offline, in ``run_dir/wandb`` (``wandb sync`` uploads it later); the run id
-      comes from the run directory, so a resume continues the same W&B run.
+      comes from the run directory, so a resume logs under the same run id (in a second
+      offline directory).
     - ``mlflow``: a local file store ``run_dir/mlruns`` (``mlflow ui --backend-store-uri``);
       a resume opens a new MLflow run in the same experiment, tagged with its first epoch.
     """
