@@ -25,3 +25,25 @@ def test_pretrained_policy_on_fresh_goals(modules, greedy, floor):
     # 6 modules (gradient_steps_per_epoch=80, seed 2) 95.75% sampled / 92.35% greedy; the
     # floors leave about 3.5 standard deviations for sampling noise on 300 goals.
     assert result.success_rate >= floor
+
+
+def test_pretrained_eight_module_policy_guides_search_to_every_goal():
+    """pretrained/modules8.pt (the paper's MLP at 8 modules, a baseline): measured over 20 x 100
+    goals 68.75% loop-free greedy, and policy search solved 200 of 200 (README)."""
+    from msrs_torchrl.planning import plan
+
+    torch.set_num_threads(1)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "modules8.pt", num_modules=8)
+    max_steps = policy.config["env"]["max_steps"]
+    start = lattice.line_configuration(8)
+    goals = lattice.random_growth_goals(8, 300, generator=torch.Generator().manual_seed(123), avoid=start)
+    result = msrs_torchrl.run_episodes(policy, start.expand(300, -1, -1), goals, max_steps, mode="loop_free")
+    assert result.success_rate >= 0.58  # about 3.5 standard deviations below the measured rate
+    for goal in goals[:8]:
+        actions = plan(start, goal, method="search", policy=policy, beam_width=512, max_depth=max_steps)
+        assert len(actions) <= max_steps
+        state = start
+        for action in actions:  # every move valid, and the last one reaches the goal
+            assert bool(lattice.valid_action_mask(state[None])[0, action])
+            state = lattice.apply_actions(state[None], torch.tensor([action]))[0]
+        assert bool(lattice.matches_goal(state, goal))
