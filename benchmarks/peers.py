@@ -24,7 +24,7 @@ DQN's epsilon-greedy; deterministic: the most probable / highest-value action), 
 
 Prints a Markdown table (method, env steps, gradient steps, wall time, success sampled /
 deterministic, the first evaluated moment with >= 90%) and writes ``--out``/peers_m{n}.json
-and peers_m{n}.png (success against training wall time).
+and peers_m{n}.png (success against training wall time; ``--replot JSON`` redraws it).
 """
 
 from __future__ import annotations
@@ -192,6 +192,26 @@ def run_dqn_her(n: int, max_steps: int, budget_s: float, points: int, evaluator:
     return {**counts(), "wall_s": schedule.elapsed, "curve": schedule.curve}
 
 
+def plot_peers(results: dict, n: int, protocol: str, goals: int, out_path: Path) -> Path:
+    """Success against training wall time, measured points only, for every method."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for i, (method, r) in enumerate(results.items()):
+        minutes = [p["wall_s"] / 60 for p in r["curve"]]
+        for key, style in (("sampled", "-"), ("deterministic", "--")):
+            ax.plot(minutes, [100 * p[key] for p in r["curve"]], style, marker="o", color=f"C{i}",
+                    label=f"{LABELS[method]}, {key}")
+    ax.axhline(100 * TARGET, color="grey", lw=0.8, ls=":")
+    ax.set_xlabel("training wall time (min, 1 thread)")
+    ax.set_ylabel(f"success on {goals} fresh pairs (%)")
+    ax.set_title(f"{n} modules, {protocol} protocol: success against training time")
+    ax.set_xlim(left=0)
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return save_figure(fig, out_path)
+
+
 def first_reaching(curve: list[dict], target: float) -> str:
     for point in curve:
         best = max(point["sampled"], point["deterministic"])
@@ -210,7 +230,13 @@ def main() -> None:
     parser.add_argument("--protocol", choices=tuple(PROTOCOLS), default="paper")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
+    parser.add_argument("--replot", type=Path, metavar="JSON", help="redraw the figure of an earlier run's JSON and exit")
     args = parser.parse_args()
+    if args.replot is not None:
+        saved = json.loads(args.replot.read_text())
+        st = saved["settings"]
+        print(plot_peers(saved["results"], st["modules"], st["protocol"], st["goals"], args.replot.with_suffix(".png")))
+        return
     if args.budget_min <= 0 or args.points < 1 or args.goals < 1:
         parser.error("--budget-min must be > 0, --points and --goals >= 1")
     if any(m != "ours" for m in args.methods):
@@ -249,22 +275,7 @@ def main() -> None:
     stem = f"peers_m{n}" + ("" if args.protocol == "paper" else f"_{args.protocol}")
     (args.out / f"{stem}.json").write_text(json.dumps({"settings": vars(args) | {"out": str(args.out), "max_steps": max_steps},
                                                        "results": results}, indent=1))
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for i, (method, r) in enumerate(results.items()):
-        minutes = [0.0] + [p["wall_s"] / 60 for p in r["curve"]]
-        for key, style in (("sampled", "-"), ("deterministic", "--")):
-            ax.plot(minutes, [0.0] + [100 * p[key] for p in r["curve"]], style, marker="o", color=f"C{i}",
-                    label=f"{LABELS[method]}, {key}")
-    ax.axhline(100 * TARGET, color="grey", lw=0.8, ls=":")
-    ax.set_xlabel("training wall time (min, 1 thread)")
-    ax.set_ylabel(f"success on {args.goals} fresh pairs (%)")
-    ax.set_title(f"{n} modules, {args.protocol} protocol: success against training time")
-    ax.set_xlim(left=0)
-    ax.set_ylim(0, 100)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    print(f"\nwrote {args.out / (stem + '.json')} and {save_figure(fig, args.out / (stem + '.png'))}")
+    print(f"\nwrote {args.out / (stem + '.json')} and {plot_peers(results, n, args.protocol, args.goals, args.out / (stem + '.png'))}")
 
 
 if __name__ == "__main__":
