@@ -138,6 +138,16 @@ def bench_preset(n: int, repeats: int) -> None:
         compiled_update(buffer.sample(), step[0])
         step[0] += 1
 
+    # optim.bf16=true: the same loss state, forward passes under bfloat16 autocast
+    bf16_loss, bf16_target = make_loss(cfg, *make_models(cfg, env.action_spec)[1:], env.base_env.num_actions)
+    bf16_loss.load_state_dict(lean.state_dict())
+    bf16_update = SACUpdate(bf16_loss, make_optimizers(cfg, bf16_loss), bf16_target, Counters(),
+                            cfg.loss.actor_update_every, cfg.loss.target_update_every, bf16=True)
+
+    def bf16_step(step=[0]):  # noqa: B006
+        bf16_update(buffer.sample(), step[0])
+        step[0] += 1
+
     began = time.perf_counter()
     for _ in range(2 * cfg.loss.actor_update_every):  # both kinds of step, compiled once each
         compiled_step()
@@ -151,6 +161,7 @@ def bench_preset(n: int, repeats: int) -> None:
         # the mean over whole pairs of steps: half of them update the actor
         ("gradient step (sample + update)", old_step, new_step, mean),
         ("  today vs today with compile=true", new_step, compiled_step, mean),
+        ("  today vs today with optim.bf16=true", new_step, bf16_step, mean),
     ]
     repeats = repeats + repeats % 2
     for name, old, new, reduce in rows:

@@ -57,6 +57,7 @@ optim:
   alpha_lr: 3.0e-4        # Adam learning rate of log alpha
   max_grad_norm: 0.0      # gradient-norm clipping (0: none)
   fused: true             # torch's fused Adam kernels (faster; same math up to float rounding)
+  bf16: false             # bfloat16 autocast of the update's forward passes (weights and Adam stay float32)
 
 buffer:
   size: 20000000          # replay capacity in transitions (capped at the run's total frames)

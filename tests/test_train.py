@@ -363,3 +363,11 @@ def test_on_epoch_hook_sees_every_epoch_and_its_time_is_not_training_time(tmp_pa
     assert seen == [(1, frames), (2, 2 * frames)]
     assert results["stopped_by_time_limit"] is False
     assert results["train_wall_time_s"] < 3.0  # the hook slept 3 s in all
+
+
+def test_bf16_autocast_update_trains_with_float32_weights(tmp_path):
+    results = train_tiny(tmp_path, "epochs=2", "optim.bf16=true")
+    assert results["epochs"] == 2
+    state = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=False)
+    assert all(v.dtype == torch.float32 for v in state["actor"].values() if v.is_floating_point())
+    assert all(torch.isfinite(v).all() for v in state["loss"].values() if v.is_floating_point())

@@ -125,6 +125,7 @@ class OptimConfig:
     alpha_lr: float = _key(lambda v: v > 0, "learning rates must be > 0")
     max_grad_norm: float = _key(lambda v: v >= 0, "must be >= 0 (0: no clipping)")
     fused: bool = no_check()
+    bf16: bool = no_check()
 
 
 @dataclass

@@ -100,6 +100,7 @@ def train(
     update = SACUpdate(
         loss, optimizers, target_updater, counters, cfg.loss.actor_update_every, cfg.loss.target_update_every,
         cfg.optim.max_grad_norm, bc_actor=loss_actor, bc_weight=cfg.demos.bc_weight, demo_rows=demo_batch,
+        bf16=cfg.optim.bf16, device_type=torch.device(device).type,
     )
     remaining = cfg.epochs - counters.epoch
     if remaining <= 0:

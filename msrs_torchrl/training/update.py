@@ -24,7 +24,8 @@ class SACUpdate:
     an epoch (the published code's delayed policy update), and the target critics are
     soft-updated every ``target_update_every``-th actor update. ``bc_weight > 0`` adds the
     actor's negative log-likelihood of the actions in the last ``demo_rows`` rows of the
-    batch (the demonstrations) on actor steps. Returns the loss tensordict (the actor's
+    batch (the demonstrations) on actor steps. ``bf16``: forward passes under bfloat16
+    autocast (``optim.bf16``). Returns the loss tensordict (the actor's
     entries and ``loss_bc`` on actor steps only); advances ``counters``.
     """
 
@@ -40,6 +41,8 @@ class SACUpdate:
         bc_actor=None,
         bc_weight: float = 0.0,
         demo_rows: int = 0,
+        bf16: bool = False,
+        device_type: str = "cpu",
     ):
         self.loss = loss
         self.optimizers = optimizers
@@ -51,17 +54,22 @@ class SACUpdate:
         self.bc_actor = bc_actor
         self.bc_weight = bc_weight
         self.demo_rows = demo_rows
+        self.bf16 = bf16
+        self.device_type = device_type
 
     def __call__(self, batch: TensorDictBase, step: int) -> TensorDictBase:
         update_actor = step % self.actor_update_every == 0
-        losses = self.loss(batch, actor_step=update_actor)  # the actor's losses only when it steps
-        total = losses["loss_qvalue"]
-        if update_actor:
-            total = total + losses["loss_actor"] + losses["loss_alpha"]
-            if self.bc_weight:
-                loss_bc = behaviour_cloning_loss(self.bc_actor, batch[-self.demo_rows:])
-                total = total + self.bc_weight * loss_bc
-                losses.set("loss_bc", loss_bc)
+        # bf16: the forward passes under autocast (matmuls in bfloat16, reductions and
+        # softmaxes in float32, as autocast decides); weights, gradients and Adam stay float32.
+        with torch.autocast(self.device_type, dtype=torch.bfloat16, enabled=self.bf16):
+            losses = self.loss(batch, actor_step=update_actor)  # the actor's losses only when it steps
+            total = losses["loss_qvalue"].float()
+            if update_actor:
+                total = total + losses["loss_actor"].float() + losses["loss_alpha"].float()
+                if self.bc_weight:
+                    loss_bc = behaviour_cloning_loss(self.bc_actor, batch[-self.demo_rows:])
+                    total = total + self.bc_weight * loss_bc.float()
+                    losses.set("loss_bc", loss_bc)
         for opt in self.optimizers.values():
             opt.zero_grad(set_to_none=True)
         total.backward()
