@@ -33,7 +33,7 @@ from pathlib import Path
 import torch
 
 from msrs_torchrl.config import compose_config
-from msrs_torchrl.training.factories import as_rows, make_collector, make_env, make_models
+from msrs_torchrl.training.factories import as_rows, make_collector, make_env, make_models, shutdown_collector
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -53,7 +53,7 @@ def collection_rate(modules: int, workers: int, batches: int) -> float:
             continue
         frames += data.numel()
     seconds = time.perf_counter() - began
-    collector.shutdown()
+    shutdown_collector(collector)
     return frames / seconds
 
 

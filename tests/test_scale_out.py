@@ -30,6 +30,7 @@ from msrs_torchrl.training.factories import (
     make_collector,
     make_env,
     make_models,
+    shutdown_collector,
     worker_seed,
 )
 from msrs_torchrl.training.loggers import flat_config, make_logger
@@ -47,7 +48,7 @@ def collect(cfg, batches: int, policy=None):
         policy, _, _ = make_models(cfg, env.action_spec)
     collector = make_collector(cfg, env, policy, epochs=batches)
     out = [as_rows(data).clone() for data in collector]
-    collector.shutdown()
+    shutdown_collector(collector)
     return out
 
 
@@ -100,7 +101,7 @@ def test_worker_policies_follow_the_weights_of_the_main_process():
         last.bias[noop] = 100.0
     collector.update_policy_weights_()
     second = as_rows(next(batches))
-    collector.shutdown()
+    shutdown_collector(collector)
     assert (second["action"] == noop).all()
 
 
@@ -113,6 +114,18 @@ def test_worker_seeds_differ_by_seed_worker_and_epoch():
 def test_workers_must_divide_the_episodes():
     with pytest.raises(ConfigError, match="collector.workers=3: must divide collector.episodes_per_epoch=64"):
         validate_config(compose_config("config", [*SMALL, "collector.workers=3"]))
+
+
+def test_shutting_a_multi_worker_collector_down_keeps_the_thread_count():
+    cfg = compose_config("config", [*SMALL, "collector.episodes_per_epoch=8", "collector.workers=2"])
+    env = make_env(cfg, 8, seed=0)
+    policy, _, _ = make_models(cfg, env.action_spec)
+    torch.set_num_threads(1)
+    collector = make_collector(cfg, env, policy, epochs=1)
+    for _ in collector:
+        pass
+    shutdown_collector(collector)
+    assert torch.get_num_threads() == 1
 
 
 def test_training_with_two_workers_runs_and_resumes(tmp_path):

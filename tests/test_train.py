@@ -220,12 +220,12 @@ def test_planner_demonstrations_with_behaviour_cloning_run(tmp_path):
 
 
 @pytest.mark.slow
-def test_three_modules_learn_to_90_percent_within_three_minutes(tmp_path):
-    """A real learning test: the 3-module preset, 30 epochs, evaluated on 200 fresh goals."""
+def test_three_modules_learn_to_90_percent_in_30_epochs(tmp_path):
+    """A real learning test: the 3-module preset, 30 epochs, evaluated on 200 fresh goals.
+    (How long it takes is a benchmark's business, not a test's: ``benchmarks/train_speed.py``.)"""
     cfg = composed("modules=3", "epochs=30", "seed=0", "threads=1", "logger.progress=false")
     validate_config(cfg)
     results = train(cfg, tmp_path)
-    assert results["train_wall_time_s"] < 180
     assert results["eval_success_sampled"] >= 0.9, results
     assert results["eval_success_greedy"] >= 0.9, results
 

@@ -24,6 +24,7 @@ from msrs_torchrl.training.factories import (
     make_loss,
     make_models,
     make_optimizers,
+    shutdown_collector,
     worker_seed,
 )
 from msrs_torchrl.training.her import STRATEGIES, HindsightRelabel
@@ -48,6 +49,7 @@ __all__ = [
     "make_collector",
     "as_rows",
     "worker_seed",
+    "shutdown_collector",
     "SACUpdate",
     "train",
     "final_check",

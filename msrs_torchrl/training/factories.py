@@ -36,6 +36,7 @@ __all__ = [
     "make_collector",
     "worker_seed",
     "as_rows",
+    "shutdown_collector",
 ]
 
 
@@ -224,6 +225,15 @@ def make_collector(
     return MultiSyncCollector(
         factories, policy, cat_results="stack", num_threads=max(1, torch.get_num_threads()), num_sub_threads=1, **common
     )
+
+
+def shutdown_collector(collector) -> None:
+    """``collector.shutdown()``, keeping this process's torch thread count: TorchRL's
+    multi-process collectors reset it to torch's default when they shut down (measured:
+    1 -> 2 here), which would let the rest of a 1-thread run thrash a busy second core."""
+    threads = torch.get_num_threads()
+    collector.shutdown()
+    torch.set_num_threads(threads)
 
 
 def as_rows(data: TensorDictBase) -> TensorDictBase:

@@ -41,6 +41,7 @@ from msrs_torchrl.training.factories import (
     make_loss,
     make_models,
     make_optimizers,
+    shutdown_collector,
 )
 from msrs_torchrl.training.loggers import make_logger
 from msrs_torchrl.training.update import LOGGED_LOSSES, SACUpdate
@@ -161,7 +162,7 @@ def train(
         collector.update_policy_weights_()
         collect_began = time.perf_counter()
     bar.close()
-    collector.shutdown()
+    shutdown_collector(collector)
 
     results = {"epochs": counters.epoch, "frames": counters.frames, "gradient_steps": counters.gradient_steps,
                "train_wall_time_s": counters.wall_time, "stopped_by_time_limit": counters.epoch < cfg.epochs, **demo_stats}
