@@ -33,7 +33,13 @@ from pathlib import Path
 import torch
 
 from msrs_torchrl.config import compose_config
-from msrs_torchrl.training.factories import as_rows, make_collector, make_env, make_models, shutdown_collector
+from msrs_torchrl.training.factories import (
+    as_rows,
+    make_collector,
+    make_env,
+    make_models,
+    shutdown_collector,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 

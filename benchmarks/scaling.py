@@ -30,6 +30,7 @@ import torch
 from msrs_torchrl import lattice
 from msrs_torchrl.checkpoint import load_policy
 from msrs_torchrl.envs import default_max_steps
+from msrs_torchrl.evaluation import replay_states
 from msrs_torchrl.figures.style import plt, save_figure
 from msrs_torchrl.planning import PathNotFoundError, policy_rollout, policy_search, shortest_path
 
@@ -86,12 +87,11 @@ def _timed(fn):
 
 
 def _valid(start, goal, plan) -> bool:
-    state = start.clone()
-    for action in plan:
-        if not bool(lattice.valid_action_mask(state[None])[0, action]):
-            return False
-        state = lattice.apply_actions(state[None], torch.tensor([action]))[0]
-    return bool(lattice.matches_goal(state, goal))
+    """Every move of ``plan`` valid (``replay_states`` raises otherwise) and the last state the goal."""
+    try:
+        return bool(lattice.matches_goal(replay_states(start, plan)[-1], goal))
+    except ValueError:
+        return False
 
 
 def main() -> None:

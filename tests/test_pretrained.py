@@ -42,8 +42,5 @@ def test_pretrained_eight_module_policy_guides_search_to_every_goal():
     for goal in goals[:8]:
         actions = plan(start, goal, method="search", policy=policy, beam_width=512, max_depth=max_steps)
         assert len(actions) <= max_steps
-        state = start
-        for action in actions:  # every move valid, and the last one reaches the goal
-            assert bool(lattice.valid_action_mask(state[None])[0, action])
-            state = lattice.apply_actions(state[None], torch.tensor([action]))[0]
-        assert bool(lattice.matches_goal(state, goal))
+        states = msrs_torchrl.replay_states(start, actions)  # raises on a forbidden move
+        assert bool(lattice.matches_goal(states[-1], goal))

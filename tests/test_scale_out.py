@@ -218,7 +218,7 @@ def fake_run(root: Path, name: str, overrides: list[str], sampled: float, greedy
     (run / ".hydra" / "overrides.yaml").write_text("".join(f"- {o}\n" for o in overrides))
     (run / "policy.pt").write_bytes(b"x")
     (run / "results.json").write_text(json.dumps({"train_wall_time_s": 60 * minutes}))
-    summary = {mode: {"success_rate": {"mean": rate}, "optimality": {"mean_moves": 5.0, "mean_optimal": 4.0}}
+    summary = {mode: {"success_rate": {"mean": rate}, "optimality": {"mean_ratio": 1.25}}
                for mode, rate in (("sampled", sampled), ("greedy", greedy))}
     (run / "evaluation").mkdir()
     (run / "evaluation" / "evaluation.json").write_text(json.dumps({"summary": summary}))

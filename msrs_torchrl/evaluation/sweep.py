@@ -128,9 +128,8 @@ def group_runs(runs: Sequence[SweepRun]) -> tuple[list[str], list[SweepRow]]:
 
 
 def _moves_over_optimal(summary: dict) -> float | None:
-    opt = summary.get("optimality") or {}
-    moves, optimal = opt.get("mean_moves"), opt.get("mean_optimal")
-    return moves / optimal if moves and optimal else None
+    """The evaluation's own mean of moves / optimum over successes (None without the planner)."""
+    return (summary.get("optimality") or {}).get("mean_ratio")
 
 
 def _train_minutes(run_dir: Path) -> float | None:
