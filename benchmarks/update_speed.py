@@ -15,7 +15,13 @@ buffer from a collector with it, and times as medians over ``--repeats`` (the gr
 - ``gradient step``: sample + losses + backward + Adam + delayed actor and target updates,
   averaged over an even number of steps (half of them actor steps): previous (TorchRL's
   distribution and loss, Adam per tensor) against today's ``SACUpdate`` (lean loss, fused Adam),
-  and today's against the same with ``compile=true`` (after its warm-up, which is printed).
+  and today's against the same with ``compile=true`` (after its warm-up, which is printed);
+- ``TorchRL helpers vs direct``: the loss and its backward through TorchRL's tensordict helpers
+  (``LeanDiscreteSACLoss._torchrl_forward``: same math) against the networks called on the
+  batch's tensors (today's ``forward``), actor and critic steps alternating;
+- ``matrix products alone``: every matrix product of two of today's gradient steps (one actor,
+  one critic step), as the profiler records them, replayed on random contiguous tensors of the
+  same shapes: what fp32 on this CPU cannot go below without fewer or cheaper products.
 """
 
 from __future__ import annotations
@@ -66,6 +72,26 @@ def previous_path(cfg, policy, qvalue, env):
     optim_cfg = cfg.copy()
     optim_cfg.optim.fused = False
     return actor, loss, make_optimizers(optim_cfg, loss), SoftUpdate(loss, tau=cfg.loss.tau)
+
+
+GEMMS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
+
+
+def matrix_products(step) -> list:
+    """Replayable calls of every top-level matrix product in two calls of ``step``."""
+    with torch.profiler.profile(record_shapes=True) as prof:
+        step()
+        step()
+    calls = []
+    for event in prof.events():
+        parent = event.cpu_parent
+        while parent is not None and parent.name not in GEMMS:
+            parent = parent.cpu_parent
+        if event.name in GEMMS and parent is None:  # products inside products counted once
+            op = getattr(torch, event.name.removeprefix("aten::"))
+            tensors = [torch.randn(*shape) for shape in event.input_shapes if shape]
+            calls.append((op, tensors))
+    return calls
 
 
 def main() -> None:
@@ -153,6 +179,20 @@ def bench_preset(n: int, repeats: int) -> None:
         compiled_step()
     print(f"{n:>6} {cfg.buffer.batch_size:>6} {'compile=true warm-up (s)':<34} {'':>9} {time.perf_counter() - began:>9.2f}")
 
+    products = matrix_products(new_step)
+
+    def products_only():
+        for op, tensors in products:
+            op(*tensors)
+
+    def loss_step(forward, step=[0]):  # noqa: B006
+        actor_step = step[0] % cfg.loss.actor_update_every == 0
+        out = forward(buffer.sample(), actor_step)
+        total = out["loss_qvalue"] + (out["loss_actor"] + out["loss_alpha"] if actor_step else 0)
+        lean.zero_grad(set_to_none=True)
+        total.backward()
+        step[0] += 1
+
     median, mean = statistics.median, statistics.mean
     rows = [
         (f"policy call ({envs} envs)", lambda: old_actor(observation.clone()), lambda: policy(observation.clone()), median),
@@ -162,10 +202,16 @@ def bench_preset(n: int, repeats: int) -> None:
         ("gradient step (sample + update)", old_step, new_step, mean),
         ("  today vs today with compile=true", new_step, compiled_step, mean),
         ("  today vs today with optim.bf16=true", new_step, bf16_step, mean),
+        ("loss + backward, TorchRL helpers vs direct", lambda: loss_step(lean._torchrl_forward),
+         lambda: loss_step(lambda td, actor_step: lean(td, actor_step=actor_step)), mean),
+        # two steps' products per call: halved below
+        ("  today vs its matrix products alone", lambda: (new_step(), new_step()), products_only, mean),
     ]
     repeats = repeats + repeats % 2
     for name, old, new, reduce in rows:
         before, after = time_ms(old, repeats, reduce, warmup=4), time_ms(new, repeats, reduce, warmup=4)
+        if name.endswith("matrix products alone"):
+            before, after = before / 2, after / 2
         print(f"{n:>6} {cfg.buffer.batch_size:>6} {name:<34} {before:>9.2f} {after:>9.2f} {before / after:>6.2f}", flush=True)
 
 

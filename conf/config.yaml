@@ -38,7 +38,7 @@ network:
   hidden_sizes: [256, 256, 256]  # mlp: hidden layers of the actor and of each Q network
   layer_norm: true        # LayerNorm after each hidden linear layer (published code)
   inputs: absolute        # mlp: absolute: positions and goal cells; relative: adds goal-relative features
-  width: 128              # factorised: token width
+  width: 64               # factorised: token width (128: about 2.3x slower a gradient step)
   layers: 2               # factorised: transformer blocks
   heads: 4                # factorised: attention heads (must divide width)
   init_from: null         # start from another run's networks (policy.pt or checkpoints/last.pt); factorised: from any module count

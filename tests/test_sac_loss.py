@@ -53,7 +53,9 @@ def setup():
     )
     reference.make_value_estimator(gamma=cfg.loss.gamma)
     reference.load_state_dict(lean.state_dict())  # same critics (both copies), targets and alpha
-    return lean, reference, buffer.sample()
+    batch = buffer.sample()
+    batch["next", "done"][::5] = True  # truncated transitions too: done without terminated bootstraps
+    return lean, reference, batch
 
 
 def gradients(loss, total):
@@ -116,3 +118,47 @@ def test_masked_categorical_probabilities_floors_and_modes():
     torch.testing.assert_close(dist.log_prob(valid), reference.log_prob(valid))
     (dist.probs * dist.logits).sum().backward()
     assert torch.isfinite(logits.grad).all()
+
+
+def test_direct_path_is_taken_and_equals_torchrls_path(setup):
+    """The networks called on plain tensors (the training path) give TorchRL's helpers' losses
+    and gradients, on a batch holding both terminated and truncated transitions."""
+    lean, _, batch = setup
+    assert lean._direct_networks() is not None  # a make_actor actor: the direct path
+    terminated, done = batch["next", "terminated"], batch["next", "done"]
+    assert terminated.any() and (done & ~terminated).any()
+    ours = lean(batch.clone(), actor_step=True)
+    theirs = lean._torchrl_forward(batch.clone(), actor_step=True)
+    for key in ("loss_qvalue", "loss_actor", "loss_alpha", "entropy"):
+        torch.testing.assert_close(ours[key], theirs[key], rtol=1e-5, atol=1e-6, msg=key)
+    total = lambda out: out["loss_qvalue"] + out["loss_actor"] + out["loss_alpha"]  # noqa: E731
+    for a, b in zip(gradients(lean, total(ours)), gradients(lean, total(theirs))):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+
+
+def test_unmasked_actor_in_the_loss_equals_the_reference():
+    """``mask.in_loss=false`` (the published code's loss): a plain ``Categorical`` actor."""
+    cfg = compose_config("config", ["modules=3", "collector.episodes_per_epoch=8", "network.hidden_sizes=[16]",
+                                    "buffer.batch_size=32", "buffer.slice_len=8", "mask.in_loss=false"])
+    torch.manual_seed(1)
+    env = make_env(cfg, 8, seed=1)
+    policy, loss_actor, qvalue = make_models(cfg, env.action_spec)
+    lean, _ = make_loss(cfg, loss_actor, qvalue, env.base_env.num_actions)
+    assert lean._direct_networks() is not None and lean._direct_networks()[1] is None  # no mask key
+    buffer = make_buffer(cfg, env.base_env.reward_function(), 8 * 10, seed=1)
+    collector = make_collector(cfg, env, policy, epochs=1)
+    for epoch, data in enumerate(collector):
+        buffer.extend(tag_rows(data, epoch).reshape(-1))
+    collector.shutdown()
+    reference = DiscreteSACLoss(
+        actor_network=loss_actor, qvalue_network=qvalue, action_space="categorical",
+        num_actions=env.base_env.num_actions, num_qvalue_nets=2, loss_function="l2",
+        alpha_init=math.exp(cfg.loss.init_log_alpha), target_entropy_weight=cfg.loss.target_entropy_weight,
+        delay_qvalue=True,
+    )
+    reference.make_value_estimator(gamma=cfg.loss.gamma)
+    reference.load_state_dict(lean.state_dict())
+    batch = buffer.sample()
+    ours, theirs = lean(batch.clone(), actor_step=True), reference(batch.clone())
+    for key in ("loss_qvalue", "loss_actor", "loss_alpha", "entropy"):
+        torch.testing.assert_close(ours[key], theirs[key], rtol=1e-5, atol=1e-6, msg=key)

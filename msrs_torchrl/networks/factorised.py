@@ -30,18 +30,30 @@ __all__ = ["ModuleFactorisedNet"]
 COORDINATE_SCALE = 4.0
 
 
+#: Cells are packed into one integer key (coordinates offset by half the range, base KEY_BASE)
+#: so that "is this cell occupied" is one comparison instead of three; cells of a connected
+#: configuration of n < KEY_BASE / 2 modules, and their neighbours, stay within the range.
+KEY_BASE = 256
+
+
 @functools.lru_cache(maxsize=4)
-def _neighbour_offsets(device: torch.device) -> torch.Tensor:
-    """The 26 offsets of the 3 x 3 x 3 neighbourhood, ``(26, 3)`` int64."""
+def _neighbour_key_offsets(device: torch.device) -> torch.Tensor:
+    """The keys' offsets of the 26 cells of the 3 x 3 x 3 neighbourhood, ``(26,)`` int64."""
     cube = [o for o in itertools.product((-1, 0, 1), repeat=3) if o != (0, 0, 0)]
-    return torch.tensor(cube, dtype=torch.int64, device=device)
+    return _keys(torch.tensor(cube, dtype=torch.int64, device=device)) - _keys(torch.zeros(3, dtype=torch.int64, device=device))
+
+
+def _keys(cells: torch.Tensor) -> torch.Tensor:
+    """``(..., 3)`` int cells -> ``(...)`` int64 keys (linear in the cell: offsets add)."""
+    shifted = cells.long() + KEY_BASE // 2
+    return (shifted[..., 0] * KEY_BASE + shifted[..., 1]) * KEY_BASE + shifted[..., 2]
 
 
 def _occupied_around(cells: torch.Tensor, others: torch.Tensor) -> torch.Tensor:
     """``(B, a, 26)``: is the neighbouring cell at each offset from ``cells (B, a, 3)`` one of
     ``others (B, b, 3)``?"""
-    around = cells[:, :, None, :] + _neighbour_offsets(cells.device)  # (B, a, 26, 3)
-    return (around[:, :, :, None, :] == others[:, None, None, :, :]).all(-1).any(-1).float()
+    around = _keys(cells)[:, :, None] + _neighbour_key_offsets(cells.device)  # (B, a, 26)
+    return (around[:, :, :, None] == _keys(others)[:, None, None, :]).any(-1).float()
 
 
 def token_features(positions: torch.Tensor, goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -66,18 +78,38 @@ def token_features(positions: torch.Tensor, goal: torch.Tensor) -> tuple[torch.T
     return modules, goals
 
 
+class _SelfAttention(nn.Module):
+    """Multi-head self-attention written with plain matmuls. ``nn.MultiheadAttention`` calls a
+    fused CPU kernel that ``torch.func.vmap`` (how ``DiscreteSACLoss`` runs its twin critics)
+    has no batching rule for: it falls back to a slow per-critic loop with copies."""
+
+    def __init__(self, width: int, heads: int):
+        super().__init__()
+        self.heads = heads
+        self.qkv = nn.Linear(width, 3 * width)
+        self.out = nn.Linear(width, width)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        batch, tokens, width = x.shape
+        q, k, v = self.qkv(x).reshape(batch, tokens, 3, self.heads, width // self.heads).permute(2, 0, 3, 1, 4)
+        scores = q @ k.transpose(-1, -2) * (width // self.heads) ** -0.5
+        # softmax by hand: torch's CPU kernel is about 5x slower over a last dimension this short
+        weights = (scores - scores.amax(-1, keepdim=True).detach()).exp()
+        weights = weights / weights.sum(-1, keepdim=True)
+        return self.out((weights @ v).transpose(1, 2).reshape(batch, tokens, width))
+
+
 class _Block(nn.Module):
     """A pre-norm transformer block over all tokens."""
 
     def __init__(self, width: int, heads: int):
         super().__init__()
         self.attention_norm = nn.LayerNorm(width)
-        self.attention = nn.MultiheadAttention(width, heads, batch_first=True)
+        self.attention = _SelfAttention(width, heads)
         self.mlp = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, 2 * width), nn.ReLU(), nn.Linear(2 * width, width))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        h = self.attention_norm(x)
-        x = x + self.attention(h, h, h, need_weights=False)[0]
+        x = x + self.attention(self.attention_norm(x))
         return x + self.mlp(x)
 
 

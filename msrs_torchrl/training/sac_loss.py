@@ -1,23 +1,37 @@
-"""TorchRL's ``DiscreteSACLoss``, computing only what a gradient step updates.
+"""TorchRL's ``DiscreteSACLoss``, computing only what a gradient step updates, on plain tensors.
 
 ``DiscreteSACLoss.forward`` computes the critic, actor and alpha losses on every call, and the
 actor loss evaluates both critics on the observations a second time (with detached weights)
 although the critic loss has just done so. With the delayed policy update of the published
 code (actor and alpha every second step) half of that work is thrown away. This subclass keeps
 TorchRL's module (parameters, target networks, value estimator, ``SoftUpdate``, state dict) and
-its math, and changes what is computed:
+its math, and changes what is computed and how:
 
 * ``forward(td, actor_step=False)``: the critic loss only;
 * ``forward(td, actor_step=True)``: critic, actor and alpha losses, the actor loss reusing the
   critic loss's Q-values (detached: the same numbers ``DiscreteSACLoss`` gets from its detached
-  weights, so the losses and gradients are equal; ``tests/test_sac_loss.py`` checks both).
+  weights, so the losses and gradients are equal);
+* the networks are called on the batch's tensors directly (the twin critics through
+  ``torch.func.vmap`` over their stacked parameters, as TorchRL does, but without building
+  tensordicts and distribution objects around every call): about a fifth of a gradient step
+  at 6 modules was that bookkeeping (``benchmarks/update_speed.py``). This needs the actor to
+  be a :func:`~msrs_torchrl.networks.make_actor` actor (masked or not) and the value
+  estimator TorchRL's default TD(0); anything else takes TorchRL's own path, same losses.
+
+``tests/test_sac_loss.py`` checks losses and gradients against ``DiscreteSACLoss``.
 """
 
 from __future__ import annotations
 
+import torch
 from tensordict import TensorDict, TensorDictBase
+from torch.distributions import Categorical
 from torchrl.objectives import DiscreteSACLoss
 from torchrl.objectives.utils import distance_loss
+from torchrl.objectives.value import TD0Estimator
+
+from msrs_torchrl.networks.distributions import LOG_PROB_FLOOR, MaskedCategorical
+from msrs_torchrl.networks.heads import NEG_INF
 
 __all__ = ["LeanDiscreteSACLoss"]
 
@@ -29,10 +43,41 @@ class LeanDiscreteSACLoss(DiscreteSACLoss):
     def forward(self, tensordict: TensorDictBase, actor_step: bool = True) -> TensorDictBase:
         if self.reduction != "mean" or self.action_space != "categorical":
             raise ValueError("LeanDiscreteSACLoss supports reduction='mean' with categorical actions only")
+        direct = self._direct_networks()
+        if direct is None:
+            return self._torchrl_forward(tensordict, actor_step)
+        actor, mask_key, qnet = direct
+        alpha = self._alpha
+        q_of = torch.func.vmap(
+            lambda params, *inputs: torch.func.functional_call(qnet.module, params, inputs), in_dims=(0, *[None] * len(qnet.in_keys))
+        )
+        next_td = tensordict.get("next")
+        with torch.no_grad():
+            next_prob, _ = self._policy(actor, mask_key, next_td)
+            next_log_prob = torch.log(torch.where(next_prob == 0, 1e-8, next_prob))  # as DiscreteSACLoss
+            next_q = q_of(self._module_params(self.target_qvalue_network_params), *[next_td.get(k) for k in qnet.in_keys])
+            next_value = (next_prob * (next_q.amin(0) - alpha * next_log_prob)).sum(-1, keepdim=True)
+            keys = self.value_estimator.tensor_keys
+            not_terminated = (~next_td.get(keys.terminated)).to(next_value.dtype)
+            target_value = (next_td.get(keys.reward) + self.value_estimator.gamma * not_terminated * next_value).squeeze(-1)
+        action_value = q_of(self._module_params(self.qvalue_network_params), *[tensordict.get(k) for k in qnet.in_keys])
+        return self._losses(tensordict, action_value, target_value, actor_step, lambda: self._policy(actor, mask_key, tensordict))
+
+    def _torchrl_forward(self, tensordict: TensorDictBase, actor_step: bool) -> TensorDictBase:
+        """The same losses through TorchRL's own helpers (any actor ``DiscreteSACLoss`` takes)."""
         target_value = self._compute_target(tensordict)
         action_value = self._vmap_qnetworkN0(
             tensordict.select(*self.qvalue_network.in_keys, strict=False), self.qvalue_network_params
         ).get(self.tensor_keys.action_value)  # (num_qvalue_nets, *batch, num_actions)
+
+        def policy():
+            with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
+                dist = self.actor_network.get_dist(tensordict.clone(False))
+            return dist.probs, dist.logits
+
+        return self._losses(tensordict, action_value, target_value, actor_step, policy)
+
+    def _losses(self, tensordict, action_value, target_value, actor_step, policy) -> TensorDictBase:
         action = tensordict.get(self.tensor_keys.action)
         action = action.expand((action_value.shape[0], *action.shape)).unsqueeze(-1)
         chosen = action_value.gather(-1, action).squeeze(-1)
@@ -41,9 +86,7 @@ class LeanDiscreteSACLoss(DiscreteSACLoss):
         ).sum(0).mean()
         out = {"loss_qvalue": loss_qvalue}
         if actor_step:
-            with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
-                dist = self.actor_network.get_dist(tensordict.clone(False))
-            prob, log_prob = dist.probs, dist.logits
+            prob, log_prob = policy()
             alpha = self._alpha
             min_q = action_value.detach().amin(0)  # amin: no indices, several times faster than min
             out["loss_actor"] = (prob * (alpha * log_prob - min_q)).sum(-1).mean()
@@ -52,3 +95,39 @@ class LeanDiscreteSACLoss(DiscreteSACLoss):
             out["alpha"] = alpha
             out["entropy"] = -expected_log_prob.mean()
         return TensorDict(out, batch_size=[])
+
+    def _direct_networks(self):
+        """``(logits module, mask key or None, Q module)`` when the actor is a ``make_actor``
+        actor (a logits ``TensorDictModule``, then a ``MaskedCategorical`` at ``NEG_INF`` or a
+        ``Categorical``), else None."""
+        try:
+            logits, head = self.actor_network.module
+            distribution, keys = head.distribution_class, dict(zip(head.dist_keys, head.in_keys))
+        except (AttributeError, TypeError, ValueError):
+            return None
+        if not hasattr(logits, "in_keys") or not hasattr(self.qvalue_network, "in_keys"):
+            return None
+        if type(self.value_estimator) is not TD0Estimator:  # the one target written out here
+            return None
+        if distribution is Categorical:
+            return logits, None, self.qvalue_network
+        if distribution is MaskedCategorical and head.distribution_kwargs.get("neg_inf") == NEG_INF and "mask" in keys:
+            return logits, keys["mask"], self.qvalue_network
+        return None
+
+    @staticmethod
+    def _policy(logits_module, mask_key, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(probs, log-probs)`` of the actor's distribution on ``td``: what ``get_dist`` gives
+        (``MaskedCategorical``'s formulas, or ``Categorical``'s). The actor's parameters are the
+        loss's own: TorchRL keeps, not copies, an actor without target network."""
+        logits = logits_module.module(*[td.get(k) for k in logits_module.in_keys])
+        if mask_key is None:
+            return torch.softmax(logits, dim=-1), torch.log_softmax(logits, dim=-1)
+        mask = td.get(mask_key)
+        log_prob = torch.log_softmax(logits.masked_fill(~mask, NEG_INF), dim=-1).clamp(min=LOG_PROB_FLOOR)
+        return torch.softmax(log_prob, dim=-1).masked_fill(~mask, 0.0), log_prob
+
+    @staticmethod
+    def _module_params(params: TensorDictBase) -> dict[str, torch.Tensor]:
+        """A TensorDictModule's stacked parameters, named as its inner module names them."""
+        return params.get("module").flatten_keys(".").to_dict()
