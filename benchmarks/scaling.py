@@ -104,7 +104,12 @@ def main() -> None:
     parser.add_argument("--beam-width", type=int, default=512)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
+    parser.add_argument("--replot", type=Path, metavar="JSON", help="redraw the figure of a scaling.json beside it, nothing else")
     args = parser.parse_args()
+    if args.replot:
+        saved = json.loads(args.replot.read_text())
+        print(f"wrote {draw(saved['rows'], float(saved['settings']['time_limit']), args.replot.with_suffix('.png'))}")
+        return
     torch.set_num_threads(1)
     checkpoints = {}
     for item in args.checkpoint:
@@ -181,23 +186,44 @@ def main() -> None:
 
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "scaling.json").write_text(json.dumps({"settings": {k: str(v) for k, v in vars(args).items()}, "rows": rows}, indent=1))
+    print(f"\nwrote {args.out / 'scaling.json'} and {draw(rows, args.time_limit, args.out / 'scaling.png')}")
+
+
+def draw(rows: list[dict], time_limit: float, path: Path) -> Path:
+    """Time per plan against n, log scale. Where some plans of an n ran into the time limit
+    the mean and max count them at the limit, so they are lower bounds: drawn hollow, with an
+    arrow up, and not joined to the measured points."""
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for i, name in enumerate(dict.fromkeys(r["method"] for r in rows)):
-        pts = [(r["n"], r["mean_s"], r["max_s"]) for r in rows if r["method"] == name and r["tried"]]
-        if not pts:
-            continue
-        ns, means, maxes = zip(*pts)
-        ax.plot(ns, means, marker="o", color=f"C{i}", label=f"{name}, mean")
-        ax.plot(ns, maxes, marker="^", ls="--", color=f"C{i}", alpha=0.6, label=f"{name}, max")
-    ax.axhline(args.time_limit, color="grey", ls=":", lw=0.8, label=f"exact time limit ({args.time_limit:g} s)")
+        pts = [r for r in rows if r["method"] == name and r["tried"]]
+        # exact: a plan that ran into the limit counts at the limit; a learned method's times
+        # are real whether or not it found a plan
+        bounds = [r for r in pts if r["solved"] < r["tried"] and name == "exact"]
+        measured = [r for r in pts if r not in bounds]
+        if measured:
+            ns = [r["n"] for r in measured]
+            ax.plot(ns, [r["mean_s"] for r in measured], marker="o", color=f"C{i}", label=f"{name}, mean")
+            ax.plot(ns, [r["max_s"] for r in measured], marker="^", ls="--", color=f"C{i}", alpha=0.6, label=f"{name}, max")
+        for r in bounds:
+            ax.plot([r["n"]], [r["mean_s"]], marker="o", mfc="none", color=f"C{i}", ls="none",
+                    label=f"{name}: {r['tried'] - r['solved']} of {r['tried']} past the limit (lower bound)")
+            ax.annotate("", xy=(r["n"], r["mean_s"] * 4), xytext=(r["n"], r["mean_s"]),
+                        arrowprops={"arrowstyle": "->", "color": f"C{i}"})
+        partial = [r for r in pts if r["solved"] < r["tried"] and name != "exact"]
+        for r in partial:  # learned methods: failures are plans not found, the times are real
+            ax.annotate(f"{r['solved']}/{r['tried']}", (r["n"], r["mean_s"]), fontsize=6, color=f"C{i}",
+                        xytext=(3, -8), textcoords="offset points")
+    ax.axhline(time_limit, color="grey", ls=":", lw=0.8, label=f"exact time limit ({time_limit:g} s)")
     ax.set_yscale("log")
+    if any(r["solved"] < r["tried"] and r["method"] == "exact" for r in rows):
+        ax.set_ylim(top=time_limit * 8)  # room for the arrows
     ax.set_xlabel("modules")
     ax.set_ylabel("time per plan (s, log scale)")
     ax.set_title("Exact against learned planning (1 thread)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    print(f"\nwrote {args.out / 'scaling.json'} and {save_figure(fig, args.out / 'scaling.png')}")
+    return save_figure(fig, path)
 
 
 if __name__ == "__main__":
