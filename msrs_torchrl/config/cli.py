@@ -12,6 +12,7 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from msrs_torchrl.allocator import keep_freed_memory
 from msrs_torchrl.config.schema import register_configs
 
 __all__ = [
@@ -63,7 +64,9 @@ def compose_config(config_name: str = "config", overrides: Sequence[str] = (), c
 
 
 def apply_runtime(device: str, threads: int) -> None:
-    """Set torch's threads (0 keeps torch's default) and check the device exists."""
+    """Set torch's threads (0 keeps torch's default), keep freed memory in the process
+    (:func:`msrs_torchrl.allocator.keep_freed_memory`) and check the device exists."""
+    keep_freed_memory()
     if threads:
         torch.set_num_threads(threads)
     if str(device).startswith("cuda") and not torch.cuda.is_available():
