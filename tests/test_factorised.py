@@ -132,3 +132,20 @@ def test_init_from_refuses_an_mlp_of_another_size_and_another_kind(tmp_path):
     # the same size from a policy file: the actor is loaded
     cfg = compose_config("config", ["modules=3", *TINY_RUN, "network.hidden_sizes=[16]", f"network.init_from={path}"])
     assert train(cfg, tmp_path / "c")["epochs"] == 1
+
+
+def test_hand_written_attention_equals_torchs_multihead_attention():
+    """The attention written with plain matmuls (vmap-friendly, transposed scores) is
+    ``nn.MultiheadAttention`` with the same weights."""
+    from msrs_torchrl.networks.factorised import _SelfAttention
+
+    torch.manual_seed(5)
+    ours = _SelfAttention(32, 4)
+    theirs = torch.nn.MultiheadAttention(32, 4, batch_first=True)
+    with torch.no_grad():
+        theirs.in_proj_weight.copy_(ours.qkv.weight)
+        theirs.in_proj_bias.copy_(ours.qkv.bias)
+        theirs.out_proj.weight.copy_(ours.out.weight)
+        theirs.out_proj.bias.copy_(ours.out.bias)
+    x = torch.randn(6, 10, 32) * 3
+    torch.testing.assert_close(ours(x), theirs(x, x, x, need_weights=False)[0], rtol=1e-4, atol=1e-5)

@@ -92,11 +92,12 @@ class _SelfAttention(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         batch, tokens, width = x.shape
         q, k, v = self.qkv(x).reshape(batch, tokens, 3, self.heads, width // self.heads).permute(2, 0, 3, 1, 4)
-        scores = q @ k.transpose(-1, -2) * (width // self.heads) ** -0.5
-        # softmax by hand: torch's CPU kernel is about 5x slower over a last dimension this short
-        weights = (scores - scores.amax(-1, keepdim=True).detach()).exp()
-        weights = weights / weights.sum(-1, keepdim=True)
-        return self.out((weights @ v).transpose(1, 2).reshape(batch, tokens, width))
+        # Scores transposed, keys on dim -2, and the softmax by hand over them: torch's CPU
+        # softmax is about 5x slower, and reductions about 2x, over a last dimension this short.
+        scores = k @ q.transpose(-1, -2) * (width // self.heads) ** -0.5  # (B, heads, key, query)
+        weights = (scores - scores.amax(-2, keepdim=True).detach()).exp()
+        weights = weights / weights.sum(-2, keepdim=True)
+        return self.out((weights.transpose(-1, -2) @ v).transpose(1, 2).reshape(batch, tokens, width))
 
 
 class _Block(nn.Module):
