@@ -149,3 +149,22 @@ def test_hand_written_attention_equals_torchs_multihead_attention():
         theirs.out_proj.bias.copy_(ours.out.bias)
     x = torch.randn(6, 10, 32) * 3
     torch.testing.assert_close(ours(x), theirs(x, x, x, need_weights=False)[0], rtol=1e-4, atol=1e-5)
+
+
+def test_checkpoints_with_multihead_attention_names_still_load():
+    """Factorised networks saved before the hand-written attention named its weights as
+    ``nn.MultiheadAttention`` does; they load into the same function."""
+    torch.manual_seed(6)
+    net = ModuleFactorisedNet(width=32, layers=2, heads=4)
+    renamed = {"qkv.weight": "in_proj_weight", "qkv.bias": "in_proj_bias", "out.weight": "out_proj.weight", "out.bias": "out_proj.bias"}
+    old_style = {}
+    for key, value in net.state_dict().items():
+        for new, old in renamed.items():
+            if key.endswith("attention." + new):
+                key = key.removesuffix(new) + old
+        old_style[key] = value
+    assert any("in_proj_weight" in k for k in old_style)
+    loaded = ModuleFactorisedNet(width=32, layers=2, heads=4)
+    loaded.load_state_dict(old_style)
+    positions, goals = configurations(4, 3)
+    torch.testing.assert_close(loaded(positions, goals), net(positions, goals))

@@ -89,6 +89,17 @@ class _SelfAttention(nn.Module):
         self.qkv = nn.Linear(width, 3 * width)
         self.out = nn.Linear(width, width)
 
+    #: ``nn.MultiheadAttention``'s names (checkpoints written before this class) -> ours: the
+    #: same weights in the same layout.
+    RENAMED = {"in_proj_weight": "qkv.weight", "in_proj_bias": "qkv.bias",
+               "out_proj.weight": "out.weight", "out_proj.bias": "out.bias"}
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        for old, new in self.RENAMED.items():
+            if prefix + old in state_dict and prefix + new not in state_dict:
+                state_dict[prefix + new] = state_dict.pop(prefix + old)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         batch, tokens, width = x.shape
         q, k, v = self.qkv(x).reshape(batch, tokens, 3, self.heads, width // self.heads).permute(2, 0, 3, 1, 4)
