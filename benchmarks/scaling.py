@@ -104,11 +104,25 @@ def main() -> None:
     parser.add_argument("--beam-width", type=int, default=512)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
-    parser.add_argument("--replot", type=Path, metavar="JSON", help="redraw the figure of a scaling.json beside it, nothing else")
+    parser.add_argument("--replot", type=Path, nargs="+", metavar="JSON",
+                        help="redraw the figure from scaling.json files (a later file's rows replace an earlier one's "
+                             "for the same n and method) into --out, nothing else")
     args = parser.parse_args()
     if args.replot:
-        saved = json.loads(args.replot.read_text())
-        print(f"wrote {draw(saved['rows'], float(saved['settings']['time_limit']), args.replot.with_suffix('.png'))}")
+        merged, limits = {}, set()
+        for path in args.replot:
+            saved = json.loads(path.read_text())
+            limits.add(float(saved["settings"]["time_limit"]))
+            merged.update({(r["n"], r["method"]): r for r in saved["rows"]})
+        if len(limits) != 1:
+            parser.error(f"--replot: the files used different --time-limit values {sorted(limits)}")
+        rows, limit = sorted(merged.values(), key=lambda r: r["n"]), limits.pop()
+        args.out.mkdir(parents=True, exist_ok=True)
+        if len(args.replot) > 1:  # the merged rows, so that the figure can be redrawn from one file
+            merged_from = [str(path) for path in args.replot]
+            settings = {"time_limit": str(limit), "merged_from": merged_from}
+            (args.out / "scaling.json").write_text(json.dumps({"settings": settings, "rows": rows}, indent=1))
+        print(f"wrote {draw(rows, limit, args.out / 'scaling.png')}")
         return
     torch.set_num_threads(1)
     checkpoints = {}
