@@ -11,10 +11,9 @@ its math, and changes what is computed and how:
 * ``forward(td, actor_step=True)``: critic, actor and alpha losses, the actor loss reusing the
   critic loss's Q-values (detached: the same numbers ``DiscreteSACLoss`` gets from its detached
   weights, so the losses and gradients are equal);
-* the networks are called on the batch's tensors directly (the twin critics through
-  ``torch.func.vmap`` over their stacked parameters, as TorchRL does, but without building
-  tensordicts and distribution objects around every call): about a fifth of a gradient step
-  at 6 modules was that bookkeeping (``benchmarks/update_speed.py``). This needs the actor to
+* the networks are called on the batch's tensors directly (each twin critic on its slice of
+  TorchRL's stacked critic parameters), without building tensordicts and distribution objects
+  around every call (``benchmarks/update_speed.py`` times both paths). This needs the actor to
   be a :func:`~msrs_torchrl.networks.make_actor` actor (masked or not) and the value
   estimator TorchRL's default TD(0); anything else takes TorchRL's own path, same losses.
 
@@ -48,9 +47,15 @@ class LeanDiscreteSACLoss(DiscreteSACLoss):
             return self._torchrl_forward(tensordict, actor_step)
         actor, mask_key, qnet = direct
         alpha = self._alpha
-        q_of = torch.func.vmap(
-            lambda params, *inputs: torch.func.functional_call(qnet.module, params, inputs), in_dims=(0, *[None] * len(qnet.in_keys))
-        )
+        def q_of(params: dict[str, torch.Tensor], *inputs) -> torch.Tensor:
+            # The critics one after the other, each on its slice of the stacked parameters:
+            # under vmap, LayerNorm and Linear with per-critic weights split into extra
+            # elementwise passes (7-20% of a step here, more under bf16 autocast).
+            return torch.stack([
+                torch.func.functional_call(qnet.module, {name: p[i] for name, p in params.items()}, inputs)
+                for i in range(self.num_qvalue_nets)
+            ])
+
         next_td = tensordict.get("next")
         with torch.no_grad():
             next_prob, _ = self._policy(actor, mask_key, next_td)
