@@ -50,7 +50,7 @@ class LeanDiscreteSACLoss(DiscreteSACLoss):
         def q_of(params: dict[str, torch.Tensor], *inputs) -> torch.Tensor:
             # The critics one after the other, each on its slice of the stacked parameters:
             # under vmap, LayerNorm and Linear with per-critic weights split into extra
-            # elementwise passes (7-20% of a step here, more under bf16 autocast).
+            # elementwise passes (slower here, in float32 and more so under bf16 autocast).
             return torch.stack([
                 torch.func.functional_call(qnet.module, {name: p[i] for name, p in params.items()}, inputs)
                 for i in range(self.num_qvalue_nets)
