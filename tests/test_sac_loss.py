@@ -162,3 +162,36 @@ def test_unmasked_actor_in_the_loss_equals_the_reference():
     ours, theirs = lean(batch.clone(), actor_step=True), reference(batch.clone())
     for key in ("loss_qvalue", "loss_actor", "loss_alpha", "entropy"):
         torch.testing.assert_close(ours[key], theirs[key], rtol=1e-5, atol=1e-6, msg=key)
+
+
+def test_inverse_cdf_sampler_draws_the_masked_distribution():
+    """Collection's sampler: never a masked action, the categorical's frequencies (chi-square),
+    sample shapes as torch's, and the mode where rounding would land past the valid actions."""
+    from scipy.stats import chisquare
+
+    torch.manual_seed(0)
+    logits = torch.tensor([[2.0, 0.0, -1.0, 1.0, 0.5], [0.0, 0.0, 0.0, 0.0, 0.0]])
+    mask = torch.tensor([[True, False, True, True, False], [False, True, False, False, True]])
+    dist = MaskedCategorical(logits, mask, neg_inf=NEG_INF, sampler="inverse_cdf")
+    draws = dist.sample((20000,))
+    assert draws.shape == (20000, 2) and mask.gather(-1, draws.T).all()
+    for row in range(2):
+        counts = torch.bincount(draws[:, row], minlength=5).double()
+        valid = mask[row]
+        expected = dist.probs[row, valid].double()
+        expected = expected / expected.sum() * 20000  # float32 probabilities sum to 1 within 1e-7
+        assert chisquare(counts[valid].numpy(), expected.numpy()).pvalue > 1e-3
+    assert dist.sample().shape == (2,)
+    with pytest.raises(ValueError, match="sampler"):
+        MaskedCategorical(logits, mask, sampler="gumbel")
+
+
+def test_collection_samples_inverse_cdf_and_evaluation_multinomial(tmp_path):
+    cfg = compose_config("config", ["modules=3", "network.hidden_sizes=[16]"])
+    env = make_env(cfg, 4, seed=0)
+    policy, _, _ = make_models(cfg, env.action_spec)
+    assert policy.module[1].distribution_kwargs["sampler"] == "inverse_cdf"
+    from msrs_torchrl.checkpoint import load_policy, policy_state
+
+    torch.save(policy_state(cfg, actor_network(policy)), tmp_path / "policy.pt")
+    assert load_policy(tmp_path / "policy.pt").module[1].distribution_kwargs["sampler"] == "multinomial"

@@ -5,7 +5,7 @@ Used by training (``msrs_torchrl.training``) and by loading a trained policy
 (``msrs_torchrl.checkpoint.load_policy``), so neither depends on the other.
 """
 
-from msrs_torchrl.networks.distributions import LOG_PROB_FLOOR, MaskedCategorical
+from msrs_torchrl.networks.distributions import LOG_PROB_FLOOR, SAMPLERS, MaskedCategorical
 from msrs_torchrl.networks.factorised import ModuleFactorisedNet
 from msrs_torchrl.networks.heads import (
     NEG_INF,
@@ -17,4 +17,4 @@ from msrs_torchrl.networks.heads import (
 )
 from msrs_torchrl.networks.mlp import GoalConditionedMLP, feature_size, goal_features
 
-__all__ = ["MaskedCategorical", "LOG_PROB_FLOOR", "GoalConditionedMLP", "ModuleFactorisedNet", "NETWORK_KINDS", "build_network", "goal_features", "feature_size", "make_actor", "make_qvalue", "actor_network", "NEG_INF"]
+__all__ = ["MaskedCategorical", "LOG_PROB_FLOOR", "SAMPLERS", "GoalConditionedMLP", "ModuleFactorisedNet", "NETWORK_KINDS", "build_network", "goal_features", "feature_size", "make_actor", "make_qvalue", "actor_network", "NEG_INF"]

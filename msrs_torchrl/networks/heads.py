@@ -51,9 +51,11 @@ def make_actor(
     inputs: str = "absolute",
     masked: bool = True,
     module: nn.Module | None = None,
+    sampler: str = "multinomial",
 ) -> ProbabilisticActor:
     """A ``ProbabilisticActor`` reading ``positions``, ``desired_goal`` (and ``action_mask``
-    when ``masked``) and writing ``action``; pass ``module`` to share another actor's network."""
+    when ``masked``) and writing ``action``; pass ``module`` to share another actor's network.
+    ``sampler``: how a masked actor draws actions (:data:`~msrs_torchrl.networks.SAMPLERS`)."""
     if module is None:
         module = GoalConditionedMLP(num_modules, num_actions, hidden_sizes, layer_norm, inputs)
     logits = TensorDictModule(module, in_keys=["positions", "desired_goal"], out_keys=["logits"])
@@ -62,7 +64,7 @@ def make_actor(
             logits,
             in_keys={"logits": "logits", "mask": "action_mask"},
             distribution_class=MaskedCategorical,
-            distribution_kwargs={"neg_inf": NEG_INF},
+            distribution_kwargs={"neg_inf": NEG_INF, "sampler": sampler},
             spec=action_spec,
             return_log_prob=False,
         )

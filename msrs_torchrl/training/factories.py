@@ -69,7 +69,9 @@ def make_models(cfg: DictConfig, action_spec, device: str = "cpu"):
     n = cfg.env.num_modules
     num_actions = action_spec.space.n
     network = build_network(n, num_actions, cfg.network)
-    policy = make_actor(n, num_actions, action_spec, masked=cfg.mask.enabled, module=network)
+    # Collection draws by inverse CDF (same distribution, far fewer random numbers than torch's
+    # multinomial); evaluation's load_policy keeps multinomial, so published numbers reproduce.
+    policy = make_actor(n, num_actions, action_spec, masked=cfg.mask.enabled, module=network, sampler="inverse_cdf")
     # The published code masks only while collecting (mask.in_loss=false): the loss then
     # sees an unmasked actor that shares the policy's network.
     masked_loss = cfg.mask.enabled and cfg.mask.in_loss
