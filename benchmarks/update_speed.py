@@ -9,7 +9,8 @@ buffer from a collector with it, and times as medians over ``--repeats`` (the gr
 
 - ``policy call``: the actor on one collector batch of the preset's ``episodes_per_epoch``
   environments, with TorchRL's ``MaskedCategorical(neg_inf=-1e9)`` (previous) and with
-  ``msrs_torchrl.networks.MaskedCategorical`` (today: no slow ``exp``);
+  ``msrs_torchrl.networks.MaskedCategorical`` (today: no slow ``exp``, and collection's
+  inverse-CDF sampler), and the sampling alone, torch's multinomial against inverse CDF;
 - ``loss forward``: ``DiscreteSACLoss.forward`` on a sampled batch (previous: every loss on
   every step) against ``LeanDiscreteSACLoss`` on an actor step and on a critic step;
 - ``gradient step``: sample + losses + backward + Adam + delayed actor and target updates,
@@ -41,7 +42,7 @@ from torchrl.objectives import DiscreteSACLoss, SoftUpdate
 
 from msrs_torchrl.checkpoint import Counters, load_checkpoint
 from msrs_torchrl.config import compose_config
-from msrs_torchrl.networks import NEG_INF, actor_network
+from msrs_torchrl.networks import NEG_INF, MaskedCategorical, actor_network
 from msrs_torchrl.training import (
     SACUpdate,
     make_buffer,
@@ -180,6 +181,9 @@ def bench_preset(n: int, repeats: int) -> None:
     print(f"{n:>6} {cfg.buffer.batch_size:>6} {'compile=true warm-up (s)':<34} {'':>9} {time.perf_counter() - began:>9.2f}")
 
     products = matrix_products(new_step)
+    with torch.no_grad():
+        logits = actor_network(policy)(observation["positions"], observation["desired_goal"])
+    mask = observation["action_mask"]
 
     def products_only():
         for op, tensors in products:
@@ -196,6 +200,8 @@ def bench_preset(n: int, repeats: int) -> None:
     median, mean = statistics.median, statistics.mean
     rows = [
         (f"policy call ({envs} envs)", lambda: old_actor(observation.clone()), lambda: policy(observation.clone()), median),
+        ("  its sampling: multinomial vs inverse CDF", lambda: MaskedCategorical(logits, mask, NEG_INF).sample(),
+         lambda: MaskedCategorical(logits, mask, NEG_INF, sampler="inverse_cdf").sample(), median),
         ("loss forward, actor step", lambda: old_loss(batch.clone()), lambda: lean(batch.clone(), actor_step=True), median),
         ("loss forward, critic step", lambda: old_loss(batch.clone()), lambda: lean(batch.clone(), actor_step=False), median),
         # the mean over whole pairs of steps: half of them update the actor
