@@ -44,3 +44,20 @@ def test_pretrained_eight_module_policy_guides_search_to_every_goal():
         assert len(actions) <= max_steps
         states = msrs_torchrl.replay_states(start, actions)  # raises on a forbidden move
         assert bool(lattice.matches_goal(states[-1], goal))
+
+
+@pytest.mark.parametrize("modules, mode, floor", [(4, "sampled", 0.97), (6, "loop_free", 0.95)])
+def test_pretrained_factorised_network_at_its_own_and_another_module_count(modules, mode, floor):
+    """pretrained/factorised4.pt: the module-factorised network trained at 4 modules only, one
+    set of weights at any n. Measured over 20 x 100 goals (README): 99.65% sampled at 4 modules,
+    98.70% loop-free greedy at 6 (never trained there); floors about 3.5 standard deviations
+    below on 300 goals."""
+    from msrs_torchrl.envs import default_max_steps
+
+    torch.set_num_threads(1)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised4.pt", num_modules=modules)
+    assert policy.trained_num_modules == 4 and policy.num_modules == modules
+    start = lattice.line_configuration(modules)
+    goals = lattice.random_growth_goals(modules, 300, generator=torch.Generator().manual_seed(123), avoid=start)
+    result = msrs_torchrl.run_episodes(policy, start.expand(300, -1, -1), goals, default_max_steps(modules), mode=mode, seed=5)
+    assert result.success_rate >= floor
