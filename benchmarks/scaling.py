@@ -102,6 +102,7 @@ def main() -> None:
     parser.add_argument("--give-up", type=int, default=3, help="stop exact planning after this many time-outs in a row")
     parser.add_argument("--checkpoint", nargs="*", default=[], metavar="N=PATH")
     parser.add_argument("--beam-width", type=int, default=512)
+    parser.add_argument("--label", default="", help="appended to the learned methods' names, e.g. the checkpoint's")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
     parser.add_argument("--replot", type=Path, nargs="+", metavar="JSON",
@@ -158,8 +159,9 @@ def main() -> None:
         policy = checkpoints.get(n)
         if policy is not None:
             policy_search(policy, start, _one_move_goal(start), beam_width=args.beam_width, max_depth=1)  # warm-up
-            search = f"policy search (beam {args.beam_width})"
-            for name in ("loop-free greedy", search):
+            label = f" ({args.label})" if args.label else ""
+            search = f"policy search (beam {args.beam_width}){label}"
+            for name in (f"loop-free greedy{label}", search):
                 def fn(g, beam=name == search, policy=policy, start=start, horizon=horizon):
                     if beam:
                         return policy_search(policy, start, g, beam_width=args.beam_width, max_depth=horizon)
