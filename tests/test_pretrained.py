@@ -61,3 +61,17 @@ def test_pretrained_factorised_network_at_its_own_and_another_module_count(modul
     goals = lattice.random_growth_goals(modules, 300, generator=torch.Generator().manual_seed(123), avoid=start)
     result = msrs_torchrl.run_episodes(policy, start.expand(300, -1, -1), goals, default_max_steps(modules), mode=mode, seed=5)
     assert result.success_rate >= floor
+
+
+def test_pretrained_factorised_curriculum_network_at_eight_modules():
+    """pretrained/factorised6.pt (4 then 6 modules), never trained at 8: measured over 20 x 100
+    goals 98.75% loop-free greedy at 8 modules (README); the floor is about 3.5 standard
+    deviations below on 200 goals."""
+    from msrs_torchrl.envs import default_max_steps
+
+    torch.set_num_threads(1)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised6.pt", num_modules=8)
+    start = lattice.line_configuration(8)
+    goals = lattice.random_growth_goals(8, 200, generator=torch.Generator().manual_seed(123), avoid=start)
+    result = msrs_torchrl.run_episodes(policy, start.expand(200, -1, -1), goals, default_max_steps(8), mode="loop_free", seed=5)
+    assert result.success_rate >= 0.95
