@@ -75,3 +75,16 @@ def test_pretrained_factorised_curriculum_network_at_eight_modules():
     goals = lattice.random_growth_goals(8, 200, generator=torch.Generator().manual_seed(123), avoid=start)
     result = msrs_torchrl.run_episodes(policy, start.expand(200, -1, -1), goals, default_max_steps(8), mode="loop_free", seed=5)
     assert result.success_rate >= 0.95
+
+
+def test_pretrained_factorised_general_network_from_random_starts_to_uniform_goals():
+    """pretrained/factorised6_general.pt: measured over 20 x 100 random-start / uniform-goal
+    pairs 99.65% loop-free greedy at 6 modules (README); floor about 3.5 standard deviations
+    below on 200 pairs."""
+    from msrs_torchrl.evaluation import draw_pairs
+
+    torch.set_num_threads(1)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised6_general.pt", num_modules=6)
+    starts, goals = draw_pairs(6, 200, torch.Generator().manual_seed(321), goal_sampler="uniform", start="random")
+    result = msrs_torchrl.run_episodes(policy, starts, goals, policy.config["env"]["max_steps"], mode="loop_free", seed=5)
+    assert result.success_rate >= 0.97
