@@ -79,8 +79,8 @@ def test_pretrained_factorised_curriculum_network_at_eight_modules():
 
 def test_pretrained_factorised_general_network_from_random_starts_to_uniform_goals():
     """pretrained/factorised6_general.pt: measured over 20 x 100 random-start / uniform-goal
-    pairs 99.65% loop-free greedy at 6 modules (README); floor about 3.5 standard deviations
-    below on 200 pairs."""
+    pairs 99.65% loop-free greedy at 6 modules (README); the floor leaves room for sampling
+    noise on 200 pairs (about 7 standard deviations)."""
     from msrs_torchrl.evaluation import draw_pairs
 
     torch.set_num_threads(1)
