@@ -4,11 +4,11 @@ glibc's ``malloc`` serves blocks above its mmap threshold (128 KiB to start with
 pages from the kernel and returns memory at the top of the heap once more than its trim
 threshold is free. A training step allocates and frees the same few-hundred-KiB to MiB tensors
 (activations of a 512 x 256 batch, the factorised network's tokens) thousands of times, so
-every one of them comes back as fresh pages that fault in on first touch: 375 page faults per
-4-module gradient step, 111,000 per 6-module collection epoch of the factorised network, at a
-few microseconds each on this machine (``benchmarks/allocator.py``). Raising both thresholds
-to 1 GiB keeps that memory in the process (its peak working set, which it needs anyway) and
-cuts the faults by 5-10x. No effect on results; a no-op where the C library is not glibc.
+every one of them comes back as fresh pages that fault in on first touch: hundreds of page
+faults per 4-module gradient step, over 100,000 per 6-module collection epoch of the
+factorised network, at a few microseconds each on this machine (``benchmarks/allocator.py``).
+Raising both thresholds to 1 GiB keeps that memory in the process (its peak working set,
+which it needs anyway) and removes most of those faults. No effect on results; a no-op where the C library is not glibc.
 """
 
 from __future__ import annotations
