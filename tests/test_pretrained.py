@@ -88,3 +88,17 @@ def test_pretrained_factorised_general_network_from_random_starts_to_uniform_goa
     starts, goals = draw_pairs(6, 200, torch.Generator().manual_seed(321), goal_sampler="uniform", start="random")
     result = msrs_torchrl.run_episodes(policy, starts, goals, policy.config["env"]["max_steps"], mode="loop_free", seed=5)
     assert result.success_rate >= 0.97
+
+
+def test_pretrained_factorised_eight_module_network_at_ten_modules():
+    """pretrained/factorised8.pt (4, 6, then 8 modules), never trained at 10: measured over
+    20 x 100 goals 98.10% loop-free greedy at 10 modules (README); the floor leaves room for
+    sampling noise on 100 goals."""
+    from msrs_torchrl.envs import default_max_steps
+
+    torch.set_num_threads(1)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised8.pt", num_modules=10)
+    start = lattice.line_configuration(10)
+    goals = lattice.random_growth_goals(10, 100, generator=torch.Generator().manual_seed(123), avoid=start)
+    result = msrs_torchrl.run_episodes(policy, start.expand(100, -1, -1), goals, default_max_steps(10), mode="loop_free", seed=5)
+    assert result.success_rate >= 0.92
