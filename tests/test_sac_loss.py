@@ -8,6 +8,7 @@ import math
 import pytest
 import torch
 from tensordict.nn import TensorDictModule
+from torch.distributions import Categorical
 from torchrl.modules import MaskedCategorical as TorchRLMaskedCategorical
 from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import DiscreteSACLoss
@@ -144,7 +145,7 @@ def test_unmasked_actor_in_the_loss_equals_the_reference():
     env = make_env(cfg, 8, seed=1)
     policy, loss_actor, qvalue = make_models(cfg, env.action_spec)
     lean, _ = make_loss(cfg, loss_actor, qvalue, env.base_env.num_actions)
-    assert lean._direct_networks() is not None and lean._direct_networks()[1] is None  # no mask key
+    assert lean._direct_networks() is not None and lean._direct_networks()[1].distribution_class is Categorical  # no mask
     buffer = make_buffer(cfg, env.base_env.reward_function(), 8 * 10, seed=1)
     collector = make_collector(cfg, env, policy, epochs=1)
     for epoch, data in enumerate(collector):

@@ -14,8 +14,9 @@ its math, and changes what is computed and how:
 * the networks are called on the batch's tensors directly (each twin critic on its slice of
   TorchRL's stacked critic parameters), without building tensordicts and distribution objects
   around every call (``benchmarks/update_speed.py`` times both paths). This needs the actor to
-  be a :func:`~msrs_torchrl.networks.make_actor` actor (masked or not) and the value
-  estimator TorchRL's default TD(0); anything else takes TorchRL's own path, same losses.
+  be a logits module followed by its distribution (a :func:`~msrs_torchrl.networks.make_actor`
+  actor, masked or not) and the value estimator TorchRL's default TD(0); anything else takes
+  TorchRL's own path, same losses.
 
 ``tests/test_sac_loss.py`` checks losses and gradients against ``DiscreteSACLoss``.
 """
@@ -24,13 +25,9 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torch.distributions import Categorical
 from torchrl.objectives import DiscreteSACLoss
 from torchrl.objectives.utils import distance_loss
 from torchrl.objectives.value import TD0Estimator
-
-from msrs_torchrl.networks.distributions import LOG_PROB_FLOOR, MaskedCategorical
-from msrs_torchrl.networks.heads import NEG_INF
 
 __all__ = ["LeanDiscreteSACLoss"]
 
@@ -45,28 +42,18 @@ class LeanDiscreteSACLoss(DiscreteSACLoss):
         direct = self._direct_networks()
         if direct is None:
             return self._torchrl_forward(tensordict, actor_step)
-        actor, mask_key, qnet = direct
-        alpha = self._alpha
-        def q_of(params: dict[str, torch.Tensor], *inputs) -> torch.Tensor:
-            # The critics one after the other, each on its slice of the stacked parameters:
-            # under vmap, LayerNorm and Linear with per-critic weights split into extra
-            # elementwise passes (slower here, in float32 and more so under bf16 autocast).
-            return torch.stack([
-                torch.func.functional_call(qnet.module, {name: p[i] for name, p in params.items()}, inputs)
-                for i in range(self.num_qvalue_nets)
-            ])
-
+        actor, head = direct
         next_td = tensordict.get("next")
         with torch.no_grad():
-            next_prob, _ = self._policy(actor, mask_key, next_td)
+            next_prob, _ = self._policy(actor, head, next_td)
             next_log_prob = torch.log(torch.where(next_prob == 0, 1e-8, next_prob))  # as DiscreteSACLoss
-            next_q = q_of(self._module_params(self.target_qvalue_network_params), *[next_td.get(k) for k in qnet.in_keys])
-            next_value = (next_prob * (next_q.amin(0) - alpha * next_log_prob)).sum(-1, keepdim=True)
+            next_q = self._critics(self.target_qvalue_network_params, next_td)
+            next_value = (next_prob * (next_q.amin(0) - self._alpha * next_log_prob)).sum(-1, keepdim=True)
             keys = self.value_estimator.tensor_keys
             not_terminated = (~next_td.get(keys.terminated)).to(next_value.dtype)
             target_value = (next_td.get(keys.reward) + self.value_estimator.gamma * not_terminated * next_value).squeeze(-1)
-        action_value = q_of(self._module_params(self.qvalue_network_params), *[tensordict.get(k) for k in qnet.in_keys])
-        return self._losses(tensordict, action_value, target_value, actor_step, lambda: self._policy(actor, mask_key, tensordict))
+        action_value = self._critics(self.qvalue_network_params, tensordict)
+        return self._losses(tensordict, action_value, target_value, actor_step, lambda: self._policy(actor, head, tensordict))
 
     def _torchrl_forward(self, tensordict: TensorDictBase, actor_step: bool) -> TensorDictBase:
         """The same losses through TorchRL's own helpers (any actor ``DiscreteSACLoss`` takes)."""
@@ -102,37 +89,37 @@ class LeanDiscreteSACLoss(DiscreteSACLoss):
         return TensorDict(out, batch_size=[])
 
     def _direct_networks(self):
-        """``(logits module, mask key or None, Q module)`` when the actor is a ``make_actor``
-        actor (a logits ``TensorDictModule``, then a ``MaskedCategorical`` at ``NEG_INF`` or a
-        ``Categorical``), else None."""
+        """``(logits module, distribution module)`` when the actor is a logits
+        ``TensorDictModule`` followed by its distribution (as :func:`make_actor` builds it) and
+        the value estimator is TD(0), the one target written out here; else None."""
         try:
             logits, head = self.actor_network.module
-            distribution, keys = head.distribution_class, dict(zip(head.dist_keys, head.in_keys))
+            head.distribution_class, head.dist_keys, logits.out_keys  # noqa: B018  (their presence)
         except (AttributeError, TypeError, ValueError):
             return None
-        if not hasattr(logits, "in_keys") or not hasattr(self.qvalue_network, "in_keys"):
+        if type(self.value_estimator) is not TD0Estimator or not hasattr(self.qvalue_network, "in_keys"):
             return None
-        if type(self.value_estimator) is not TD0Estimator:  # the one target written out here
-            return None
-        if distribution is Categorical:
-            return logits, None, self.qvalue_network
-        if distribution is MaskedCategorical and head.distribution_kwargs.get("neg_inf") == NEG_INF and "mask" in keys:
-            return logits, keys["mask"], self.qvalue_network
-        return None
+        return logits, head
 
     @staticmethod
-    def _policy(logits_module, mask_key, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(probs, log-probs)`` of the actor's distribution on ``td``: what ``get_dist`` gives
-        (``MaskedCategorical``'s formulas, or ``Categorical``'s). The actor's parameters are the
-        loss's own: TorchRL keeps, not copies, an actor without target network."""
+    def _policy(logits_module, head, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(probs, log-probs)`` of the actor's distribution on ``td``: the distribution
+        ``get_dist`` builds, from the logits and the tensors it reads. The actor's parameters are
+        the loss's own: TorchRL keeps, not copies, an actor without target network."""
         logits = logits_module.module(*[td.get(k) for k in logits_module.in_keys])
-        if mask_key is None:
-            return torch.softmax(logits, dim=-1), torch.log_softmax(logits, dim=-1)
-        mask = td.get(mask_key)
-        log_prob = torch.log_softmax(logits.masked_fill(~mask, NEG_INF), dim=-1).clamp(min=LOG_PROB_FLOOR)
-        return torch.softmax(log_prob, dim=-1).masked_fill(~mask, 0.0), log_prob
+        produced = dict(zip(logits_module.out_keys, [logits]))
+        kwargs = {name: produced[key] if key in produced else td.get(key) for name, key in zip(head.dist_keys, head.in_keys)}
+        dist = head.distribution_class(**kwargs, **head.distribution_kwargs)
+        return dist.probs, dist.logits
 
-    @staticmethod
-    def _module_params(params: TensorDictBase) -> dict[str, torch.Tensor]:
-        """A TensorDictModule's stacked parameters, named as its inner module names them."""
-        return params.get("module").flatten_keys(".").to_dict()
+    def _critics(self, params: TensorDictBase, td: TensorDictBase) -> torch.Tensor:
+        """``(num_qvalue_nets, *batch, num_actions)``: each critic on its slice of the stacked
+        parameters, one after the other (under vmap, as TorchRL runs them, LayerNorm and Linear
+        with per-critic weights split into extra elementwise passes: slower here, in float32
+        and more so under bf16 autocast)."""
+        stacked = params.get("module").flatten_keys(".").to_dict()  # named as the inner module names them
+        inputs = tuple(td.get(k) for k in self.qvalue_network.in_keys)
+        return torch.stack([
+            torch.func.functional_call(self.qvalue_network.module, {name: p[i] for name, p in stacked.items()}, inputs)
+            for i in range(self.num_qvalue_nets)
+        ])
