@@ -20,6 +20,8 @@ import subprocess
 import sys
 import time
 
+from timing import preset_update, update_steps
+
 CASES = {
     "4": ["modules=4"],
     "6": ["modules=6"],
@@ -31,52 +33,23 @@ def faults() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 
 
+def counters() -> tuple[float, int]:
+    return time.perf_counter(), faults()
+
+
 def measure(overrides: list[str], repeats: int) -> dict:
     """One case in this process: a collection epoch, then ``repeats`` gradient steps."""
     import torch
 
     from msrs_torchrl.allocator import keep_freed_memory
-    from msrs_torchrl.checkpoint import Counters
-    from msrs_torchrl.config import compose_config
-    from msrs_torchrl.training import (
-        SACUpdate,
-        make_buffer,
-        make_collector,
-        make_env,
-        make_loss,
-        make_models,
-        make_optimizers,
-        tag_rows,
-    )
 
     kept = keep_freed_memory()
     torch.set_num_threads(1)
-    torch.manual_seed(0)
-    cfg = compose_config("config", overrides)
-    envs = cfg.collector.episodes_per_epoch
-    env = make_env(cfg, envs, seed=0)
-    policy, loss_actor, qvalue = make_models(cfg, env.action_spec)
-    buffer = make_buffer(cfg, env.base_env.reward_function(), 2 * envs * cfg.env.max_steps, seed=0)
-    collector = make_collector(cfg, env, policy, epochs=2)
-    epochs = []
-    start, before = time.perf_counter(), faults()
-    for epoch, data in enumerate(collector):
-        buffer.extend(tag_rows(data, epoch).reshape(-1))
-        epochs.append((time.perf_counter() - start, faults() - before))  # the second is warm
-        start, before = time.perf_counter(), faults()
-    collector.shutdown()
-    loss, target = make_loss(cfg, loss_actor, qvalue, env.base_env.num_actions)
-    update = SACUpdate(loss, make_optimizers(cfg, loss), target, Counters(),
-                       cfg.loss.actor_update_every, cfg.loss.target_update_every)
-    for step in range(4):
-        update(buffer.sample(), step)
-    times, before = [], faults()
-    for step in range(repeats):
-        began = time.perf_counter()
-        update(buffer.sample(), step)
-        times.append(time.perf_counter() - began)
+    update, buffer, epochs = preset_update(overrides, counters)
+    steps = update_steps(update, buffer, repeats, counters)
     return {"kept": kept, "collection_s": epochs[-1][0], "collection_faults": epochs[-1][1],
-            "step_ms": statistics.median(times) * 1e3, "step_faults": (faults() - before) / repeats}
+            "step_ms": statistics.median(t for t, _ in steps) * 1e3,
+            "step_faults": statistics.fmean(f for _, f in steps)}
 
 
 def main() -> None:

@@ -17,47 +17,19 @@ import statistics
 import time
 
 import torch
+from timing import preset_update, update_steps
 
 from msrs_torchrl.allocator import keep_freed_memory
-from msrs_torchrl.checkpoint import Counters
-from msrs_torchrl.config import compose_config
-from msrs_torchrl.training import (
-    SACUpdate,
-    make_buffer,
-    make_collector,
-    make_env,
-    make_loss,
-    make_models,
-    make_optimizers,
-    tag_rows,
-)
 
 
 def measure(overrides: list[str], repeats: int) -> tuple[float, float]:
     """(collection epoch in s, gradient step in ms) of one configuration."""
-    torch.manual_seed(0)
-    cfg = compose_config("config", overrides)
-    envs = cfg.collector.episodes_per_epoch
-    env = make_env(cfg, envs, seed=0)
-    policy, loss_actor, qvalue = make_models(cfg, env.action_spec)
-    buffer = make_buffer(cfg, env.base_env.reward_function(), 2 * envs * cfg.env.max_steps, seed=0)
-    collector = make_collector(cfg, env, policy, epochs=2)
-    start = time.perf_counter()
-    for epoch, data in enumerate(collector):
-        buffer.extend(tag_rows(data, epoch).reshape(-1))
-        collection, start = time.perf_counter() - start, time.perf_counter()
-    collector.shutdown()
-    loss, target = make_loss(cfg, loss_actor, qvalue, env.base_env.num_actions)
-    update = SACUpdate(loss, make_optimizers(cfg, loss), target, Counters(),
-                       cfg.loss.actor_update_every, cfg.loss.target_update_every)
-    for step in range(4):
-        update(buffer.sample(), step)
-    times = []
-    for step in range(repeats + repeats % 2):
-        began = time.perf_counter()
-        update(buffer.sample(), step)
-        times.append(time.perf_counter() - began)
-    return collection, statistics.median(times) * 1e3
+    def clock():
+        return (time.perf_counter(),)
+
+    update, buffer, epochs = preset_update(overrides, clock)
+    steps = update_steps(update, buffer, repeats + repeats % 2, clock)
+    return epochs[-1][0], statistics.median(t for (t,) in steps) * 1e3
 
 
 def main() -> None:

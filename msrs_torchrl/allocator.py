@@ -8,7 +8,8 @@ every one of them comes back as fresh pages that fault in on first touch: hundre
 faults per 4-module gradient step, over 100,000 per 6-module collection epoch of the
 factorised network, at a few microseconds each on this machine (``benchmarks/allocator.py``).
 Raising both thresholds to 1 GiB keeps that memory in the process (its peak working set,
-which it needs anyway) and removes most of those faults. No effect on results; a no-op where the C library is not glibc.
+which it needs anyway) and removes most of those faults. No effect on results; a no-op where
+the C library is not glibc.
 """
 
 from __future__ import annotations
