@@ -11,7 +11,9 @@ says so. A policy given for n by ``--checkpoint n=PATH`` plans every goal by loo
 rollout and by policy-guided beam search (``--beam-width``, at most the preset's horizon of
 moves), one goal at a time (latency, not batch throughput). Moves are compared with the
 optimum where the exact planner finished; where it did not, with the best plan any method
-found (an upper bound on the optimum, so the ratio there is a lower bound). Prints a
+found (an upper bound on the optimum, so the ratio there is a lower bound), and with
+``planning.moves_lower_bound`` (a lower bound on the optimum, so that ratio is an upper
+bound): the true moves / optimum lies between the two. Prints a
 Markdown table, writes ``--out``/scaling.json and scaling.png (time per plan against n, log
 scale).
 """
@@ -32,7 +34,13 @@ from msrs_torchrl.checkpoint import load_policy
 from msrs_torchrl.envs import default_max_steps
 from msrs_torchrl.evaluation import replay_states
 from msrs_torchrl.figures.style import plt, save_figure
-from msrs_torchrl.planning import PathNotFoundError, policy_rollout, policy_search, shortest_path
+from msrs_torchrl.planning import (
+    PathNotFoundError,
+    moves_lower_bound,
+    policy_rollout,
+    policy_search,
+    shortest_path,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -179,26 +187,31 @@ def main() -> None:
             found = [m["moves"][i] for m in methods.values() if i < len(m["moves"]) and m["moves"][i] is not None]
             reference.append(exact_moves if exact_moves is not None else (min(found) if found else None))
             exact_ref.append(exact_moves is not None)
+        lower = moves_lower_bound(start.expand_as(goals), goals).tolist()
         for name, m in methods.items():
             pairs = [(mv, ref) for mv, ref in zip(m["moves"], reference) if mv is not None and ref]
             ratio = statistics.fmean(mv / ref for mv, ref in pairs) if pairs else None
+            over_bound = [mv / lb for mv, lb in zip(m["moves"], lower) if mv is not None]
             rows.append({"n": n, "method": name, "tried": m["tried"], "goals": len(goals), "solved": m["solved"],
                          "mean_s": statistics.fmean(m["times"]) if m["times"] else None,
                          "max_s": max(m["times"]) if m["times"] else None,
-                         "moves_over_reference": ratio, "reference": "exact" if all(exact_ref) else "best found"})
+                         "moves_over_reference": ratio, "reference": "exact" if all(exact_ref) else "best found",
+                         "moves_over_lower_bound": statistics.fmean(over_bound) if over_bound else None})
     exact.close()
 
     print(f"\n{args.goals} random-growth goals from the line per n, 1 thread, exact plans killed at "
           f"{args.time_limit:g} s:\n")
-    print("| modules | method | success | time per plan, mean / max | moves / optimum |")
-    print("|---|---|---|---|---|")
+    print("| modules | method | success | time per plan, mean / max | moves / optimum | moves / lower bound |")
+    print("|---|---|---|---|---|---|")
     for r in rows:
         if r["tried"] == 0:
-            print(f"| {r['n']} | {r['method']} | not tried (gave up at a smaller n) | – | – |")
+            print(f"| {r['n']} | {r['method']} | not tried (gave up at a smaller n) | – | – | – |")
             continue
         note = "" if r["tried"] == r["goals"] else f" (stopped after {r['tried']}: {args.give_up} time-outs in a row)"
         ratio = "–" if r["moves_over_reference"] is None else f"{r['moves_over_reference']:.3f}" + ("" if r["reference"] == "exact" else " (vs best found)")
-        print(f"| {r['n']} | {r['method']} | {r['solved']}/{r['tried']}{note} | {r['mean_s']:.3g} s / {r['max_s']:.3g} s | {ratio} |")
+        bound = "–" if r["moves_over_lower_bound"] is None else f"{r['moves_over_lower_bound']:.3f}"
+        print(f"| {r['n']} | {r['method']} | {r['solved']}/{r['tried']}{note} | {r['mean_s']:.3g} s / {r['max_s']:.3g} s "
+              f"| {ratio} | {bound} |")
 
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "scaling.json").write_text(json.dumps({"settings": {k: str(v) for k, v in vars(args).items()}, "rows": rows}, indent=1))

@@ -31,6 +31,7 @@ from msrs_torchrl.config import (
 from msrs_torchrl.evaluation import (
     EVALUATION_FORMAT,
     evaluate_policy,
+    format_table,
     load_pairs_file,
     replay_states,
     run_episodes,
@@ -307,6 +308,21 @@ def test_protocol_numbers_are_consistent(checkpoint):
         lo, hi = s["success_rate"]["ci95_wilson"]
         assert lo <= s["success_rate"]["pooled"] <= hi
         assert result["latency"][mode]["goals"] == 2
+
+
+def test_without_the_planner_a_lower_bound_bounds_the_gap(checkpoint):
+    policy = load_policy(checkpoint)
+    modes = ("sampled", "loop_free")
+    exact = evaluate_policy(policy, 3, 12, rounds=2, goals=8, seed=4, modes=modes, latency_goals=0)
+    bounded = evaluate_policy(policy, 3, 12, rounds=2, goals=8, seed=4, modes=modes, planner=False, latency_goals=0)
+    for a, b in zip(exact["rounds"], bounded["rounds"]):
+        assert a["lower_bound_moves"] is None and b["optimal_moves"] is None
+        assert all(1 <= lb <= best for lb, best in zip(b["lower_bound_moves"], a["optimal_moves"]))
+    for mode in modes:
+        opt, bound = exact["summary"][mode]["optimality"], bounded["summary"][mode]["lower_bound"]
+        assert bound["successes_compared"] == opt["successes_compared"] > 0
+        assert bound["mean_ratio"] >= opt["mean_ratio"]  # moves / bound >= moves / optimum
+    assert "moves / optimum at most" in format_table(bounded)
 
 
 def test_same_seed_same_numbers(checkpoint):

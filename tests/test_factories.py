@@ -115,4 +115,5 @@ def test_default_horizons_match_the_presets():
         cfg = compose_config("config", [f"modules={preset.stem}"])
         assert DEFAULT_MAX_STEPS[cfg.env.num_modules] == cfg.env.max_steps == default_max_steps(cfg.env.num_modules)
     assert OmegaConf.load(CONF_DIR / "config.yaml").env.max_steps == DEFAULT_MAX_STEPS[4]
-    assert default_max_steps(5) == DEFAULT_MAX_STEPS[6] and default_max_steps(10) == 45
+    assert default_max_steps(5) == DEFAULT_MAX_STEPS[6] and default_max_steps(7) == DEFAULT_MAX_STEPS[8]
+    assert default_max_steps(9) == 40 and default_max_steps(10) == 45 and default_max_steps(12) == 54

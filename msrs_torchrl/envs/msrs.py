@@ -20,13 +20,16 @@ START_MODES = (*lattice.START_SAMPLERS, "given")
 INVALID_ACTION_MODES = ("raise", "noop")
 
 #: Episode horizons of the presets (``conf/modules/*.yaml``; a test keeps the two equal).
-DEFAULT_MAX_STEPS = {3: 10, 4: 16, 6: 25, 8: 36}
+DEFAULT_MAX_STEPS = {3: 10, 4: 16, 6: 25, 8: 36, 10: 45}
 
 
 def default_max_steps(num_modules: int) -> int:
-    """The preset's horizon for ``num_modules``; between presets, the next larger preset's;
-    beyond them, 4.5 steps per module (the 8-module preset's ratio)."""
-    larger = [n for n in DEFAULT_MAX_STEPS if n >= num_modules]
+    """The preset's horizon for ``num_modules``; between presets up to 8 modules, the next
+    larger preset's; above 8, 4.5 steps per module (the 8-module preset's ratio, which the
+    10-module preset keeps)."""
+    if num_modules in DEFAULT_MAX_STEPS:
+        return DEFAULT_MAX_STEPS[num_modules]
+    larger = [n for n in DEFAULT_MAX_STEPS if num_modules < n <= 8]
     return DEFAULT_MAX_STEPS[min(larger)] if larger else int(4.5 * num_modules)
 
 

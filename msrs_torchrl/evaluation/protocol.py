@@ -12,7 +12,7 @@ from msrs_torchrl import lattice
 from msrs_torchrl.evaluation.pairs import draw_pairs
 from msrs_torchrl.evaluation.rollout import run_episodes
 from msrs_torchrl.evaluation.statistics import mean, summarise_mode
-from msrs_torchrl.planning import shortest_path
+from msrs_torchrl.planning import moves_lower_bound, shortest_path
 
 __all__ = ["EVALUATION_FORMAT", "OptimalLengths", "evaluate_policy"]
 
@@ -69,12 +69,13 @@ def evaluate_policy(
     planner. Returns a JSON-ready dict (``evaluate.py`` adds the checkpoint and figures):
 
     * ``rounds``: per round its ``seed`` (of the sampled actions), ``starts``, ``goals``,
-      ``optimal_moves`` (or None), and per mode ``success``, ``steps`` and ``moves`` per goal
+      ``optimal_moves`` (or None), ``lower_bound_moves`` (without the planner:
+      :func:`~msrs_torchrl.planning.moves_lower_bound`, else None), and per mode ``success``, ``steps`` and ``moves`` per goal
       (steps/moves are None for failures), ``success_rate`` and ``time_s`` (batched run);
     * ``summary``: per mode the per-round rates, their mean, std (ddof 1) and 95 %
       t-interval over rounds, the pooled rate with its 95 % Wilson interval over all
-      episodes, steps and moves on successes, the optimality gap against the planner, and
-      time per goal;
+      episodes, steps and moves on successes, the optimality gap against the planner (or
+      moves over the lower bound, an upper bound on moves / optimum), and time per goal;
     * ``planner``: distinct plans computed, time per plan;
     * ``latency``: single-goal plan time of the policy (one goal per batch) per mode.
 
@@ -100,6 +101,8 @@ def evaluate_policy(
             "starts": starts.tolist(),
             "goals": round_goals.tolist(),
             "optimal_moves": cache.lengths(starts, round_goals) if cache is not None else None,
+            # without the exact planner, a lower bound on the optimum bounds moves / optimum
+            "lower_bound_moves": moves_lower_bound(starts, round_goals).tolist() if cache is None else None,
         }
         for mode in modes:
             began = time.perf_counter()

@@ -45,6 +45,12 @@ def format_table(result: dict) -> str:
                 f"{mode}: mean moves {opt['mean_moves']:.3f} vs mean optimal {opt['mean_optimal']:.3f} "
                 f"over {opt['successes_compared']} successes (ratio max {opt['max_ratio']:.2f})"
             )
+        bound = s.get("lower_bound")
+        if bound:
+            lines.append(
+                f"{mode}: mean moves {bound['mean_moves']:.3f} vs lower bound {bound['mean_lower_bound']:.3f} "
+                f"over {bound['successes_compared']} successes: moves / optimum at most {bound['mean_ratio']:.3f}"
+            )
         lines.append(f"{mode} per-round success: " + " ".join(f"{r:.2f}" for r in s["round_success_rates"]))
     planner = result.get("planner")
     if planner:

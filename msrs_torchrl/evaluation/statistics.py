@@ -47,11 +47,12 @@ def std(values) -> float | None:
 
 def summarise_mode(per_round: list[dict], rounds: list[dict], max_steps: int) -> dict:
     """One mode's summary over rounds: success statistics, steps and moves on successes, the
-    optimality gap against the planner's lengths (when the rounds hold them) and timing."""
+    optimality gap against the planner's lengths (when the rounds hold them), moves over the
+    rounds' lower bounds (when they hold those) and timing."""
     rates = [r["success_rate"] for r in per_round]
     successes = sum(sum(r["success"]) for r in per_round)
     episodes = sum(len(r["success"]) for r in per_round)
-    steps, moves, optimal, ratios, optimal_hits = [], [], [], [], []
+    steps, moves, optimal, ratios, optimal_hits, bounds = [], [], [], [], [], []
     for result, info in zip(per_round, rounds):
         for i, ok in enumerate(result["success"]):
             if not ok:
@@ -63,6 +64,8 @@ def summarise_mode(per_round: list[dict], rounds: list[dict], max_steps: int) ->
                 optimal.append(best)
                 ratios.append(result["moves"][i] / best)
                 optimal_hits.append(result["moves"][i] == best)
+            if info.get("lower_bound_moves") is not None:
+                bounds.append(info["lower_bound_moves"][i])
     t_ci = t_interval(rates)
     summary = {
         "round_success_rates": rates,
@@ -93,4 +96,11 @@ def summarise_mode(per_round: list[dict], rounds: list[dict], max_steps: int) ->
         }
     else:
         summary["optimality"] = None
+    # moves / lower bound >= moves / optimum: an upper bound on the gap where the optimum is unknown
+    summary["lower_bound"] = {
+        "successes_compared": len(bounds),
+        "mean_moves": mean(moves),
+        "mean_lower_bound": mean(bounds),
+        "mean_ratio": mean(m / max(b, 1) for m, b in zip(moves, bounds)),
+    } if bounds else None
     return summary

@@ -6,9 +6,12 @@
 * :mod:`.search` -- :func:`policy_search`, beam search guided by a trained policy;
 * :mod:`.rollout` -- :func:`policy_rollout` and :func:`loop_free_actions`, a policy run greedily
   without revisiting configurations;
-* :mod:`.states` -- :func:`configuration_hash`, batched identities of configurations.
+* :mod:`.states` -- :func:`configuration_hash`, batched identities of configurations;
+* :mod:`.bounds` -- :func:`moves_lower_bound`, a lower bound on plan lengths where exact search
+  cannot finish.
 """
 
+from msrs_torchrl.planning.bounds import moves_lower_bound
 from msrs_torchrl.planning.exact import (
     BFSResult,
     PathNotFoundError,
@@ -35,4 +38,5 @@ __all__ = [
     "policy_rollout",
     "loop_free_actions",
     "configuration_hash",
+    "moves_lower_bound",
 ]

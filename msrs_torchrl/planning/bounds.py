@@ -1,0 +1,91 @@
+"""A lower bound on the number of moves between two configurations, where exact search cannot
+finish (10 modules and more): ``moves / lower bound`` bounds a plan's ``moves / optimum`` from
+above."""
+
+from __future__ import annotations
+
+import itertools
+
+import torch
+
+from msrs_torchrl.lattice import MOVE_DISPLACEMENTS
+from msrs_torchrl.lattice.distance import subset_dp_distance
+from msrs_torchrl.lattice.reference import scipy_assignment_distance
+from msrs_torchrl.lattice.tables import DP_MAX_MODULES, subset_dp
+
+__all__ = ["moves_lower_bound", "module_moves_needed"]
+
+# How far one move takes the moving module, in the L1 and L-infinity norms (2 and 1: a
+# 90-degree pivot moves it by one face, a 180-degree pivot by one face plus one perpendicular).
+_STEP_L1 = int(MOVE_DISPLACEMENTS.abs().sum(-1).max())
+_STEP_LINF = int(MOVE_DISPLACEMENTS.abs().amax(-1).max())
+_FORBIDDEN = 1e6  # an assignment cost no feasible one reaches
+
+
+def module_moves_needed(displacement: torch.Tensor) -> torch.Tensor:
+    """The fewest moves that can carry one module by ``displacement (..., 3)`` (integers),
+    whatever the other modules do: each move changes its L1 offset by at most 2 and every
+    coordinate by at most 1."""
+    d = displacement.abs()
+    by_l1 = (d.sum(-1) + _STEP_L1 - 1) // _STEP_L1
+    by_linf = (d.amax(-1) + _STEP_LINF - 1) // _STEP_LINF
+    return torch.maximum(by_l1, by_linf)
+
+
+def _assignment_costs(
+    starts: torch.Tensor, goals: torch.Tensor, shifts: torch.Tensor
+) -> torch.Tensor:
+    """Minimum over assignments of the summed per-module moves, ``(P, T)``, from ``starts``
+    ``(P, n, 3)`` to ``goals + shifts`` (``shifts (P, T, 3)``)."""
+    P, n, _ = starts.shape
+    T = shifts.shape[1]
+    # cost[p, t, i, j]: moves module i needs to reach goal cell j shifted by shifts[p, t]
+    offsets = starts[:, None, :, None, :] - goals[:, None, None, :, :] - shifts[:, :, None, None, :]
+    cost = module_moves_needed(offsets).to(torch.float32)  # small integers: exact in float32
+    # Module 0 defines the frame: it must end on the goal's origin cell (shifted), no other.
+    elsewhere = goals.ne(0).any(-1)  # (P, n): goal cells other than the origin
+    cost[:, :, 0, :] = cost[:, :, 0, :].masked_fill(elsewhere[:, None, :], _FORBIDDEN)
+    if n > DP_MAX_MODULES:
+        return scipy_assignment_distance(cost.view(P * T, n, n)).view(P, T)
+    batch_last = cost.view(P * T, n * n).T.contiguous()
+    return subset_dp_distance(subset_dp(n, starts.device), batch_last).view(P, T)
+
+
+def moves_lower_bound(starts: torch.Tensor, goals: torch.Tensor, chunk: int = 64) -> torch.Tensor:
+    """A lower bound on the shortest plan's length from each start to its goal, ``(P,)`` int64.
+
+    ``starts``, ``goals``: ``(P, n, 3)`` or ``(n, 3)``, module 0 at the origin (a goal is a
+    cell set; labels are ignored). A plan ends with the modules on the goal's cells shifted by
+    wherever module 0 ends up, some shift ``t``; every move carries one module, and
+    :func:`module_moves_needed` bounds what each module needs. So the plan has at least
+    ``min over t of min over assignments of the summed per-module moves`` moves, module 0
+    assigned to the goal's origin cell (it defines the frame; swept volumes,
+    pivots and connectivity ignored, hence a bound, not the optimum). Shifts are searched
+    exactly: beyond ``R = ceil(bound at the centroid shift / n + 1/2)`` from the centroid shift
+    the centroid alone forces ``n (R - 1/2)`` moves or more.
+    """
+    single = starts.dim() == 2
+    starts = starts[None] if single else starts
+    goals = goals[None] if goals.dim() == 2 else goals
+    goals = goals.expand_as(starts)
+    if starts.shape[-1] != 3 or starts.dim() != 3:
+        raise ValueError(f"starts must be (P, n, 3) or (n, 3), got {tuple(starts.shape)}")
+    if starts[:, 0].ne(0).any():
+        raise ValueError("every start must have module 0 at the origin (lattice.origin_first)")
+    if not goals.eq(0).all(-1).any(-1).all():
+        raise ValueError("every goal must contain the origin cell (module 0's cell)")
+    out = []
+    for first in range(0, starts.shape[0], chunk):
+        s = starts[first : first + chunk].long()
+        g = goals[first : first + chunk].long()
+        n = s.shape[1]
+        centre = torch.round(s.double().mean(1) - g.double().mean(1)).long()  # (P, 3)
+        at_centre = _assignment_costs(s, g, centre[:, None, :])[:, 0]
+        radius = int(torch.ceil(at_centre.max() / n + 0.5))
+        box = torch.tensor(
+            list(itertools.product(range(-radius, radius + 1), repeat=3)), device=s.device
+        )
+        bound = _assignment_costs(s, g, centre[:, None, :] + box[None]).amin(1)
+        out.append(bound.round().long())
+    result = torch.cat(out)
+    return result[0] if single else result
