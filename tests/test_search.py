@@ -113,7 +113,7 @@ def test_search_mode_of_run_episodes_plays_the_plans_in_the_env():
 def test_plan_entry_point_methods_agree_on_validity():
     policy = policy_of(Uniform, 4)
     start, goal = (x[0] for x in pairs(4, 1, seed=4))
-    for method in ("exact", "search", "rollout"):
+    for method in ("exact", "search", "rollout", "auto"):
         try:
             actions = plan(start, goal, method, policy=policy)
         except PathNotFoundError:
@@ -135,9 +135,31 @@ def test_plan_entry_point_methods_agree_on_validity():
 )
 def test_bad_inputs_give_one_clear_error(start, goal, message):
     policy = policy_of(Uniform, 4)
-    for method in ("exact", "search", "rollout"):
+    for method in ("exact", "search", "rollout", "auto"):
         with pytest.raises(ValueError, match=message):
             plan(torch.tensor(start), torch.tensor(goal), method, policy=policy)
+
+
+def test_auto_falls_back_to_the_exact_planner_when_the_search_fails():
+    policy = policy_of(Stubborn, 4)
+    starts, goals = pairs(4, 6, seed=5)
+    for start, goal in zip(starts, goals):
+        optimum = len(shortest_path(start, goal))
+        if optimum < 3:
+            continue
+        with pytest.raises(PathNotFoundError):
+            policy_search(policy, start, goal, beam_width=1, max_depth=2)
+        actions = plan(start, goal, "auto", policy=policy, beam_widths=(1,), max_depth=2)
+        assert len(actions) == optimum and play_in_env(start, goal, actions)  # the exact planner's
+        with pytest.raises(PathNotFoundError, match=r"beam widths \[1, 2\]; allow exact=True"):
+            plan(start, goal, "auto", policy=policy, beam_widths=(1, 2), max_depth=2, exact=False)
+        wide = plan(start, goal, "auto", policy=policy, max_depth=16)  # the search's own plan
+        assert wide == policy_search(policy, start, goal, beam_width=512, max_depth=16)
+        break
+    else:
+        pytest.fail("no pair with an optimum of 3 moves or more")
+    with pytest.raises(ValueError, match="beam_widths"):
+        plan(starts[0], goals[0], "auto", policy=policy, beam_widths=512)
 
 
 def test_exhausted_budgets_and_missing_policy_are_clear_errors():

@@ -1,6 +1,7 @@
 """Planning on the lattice.
 
-* :func:`plan` -- one entry point: ``method="exact"``, ``"search"`` or ``"rollout"``;
+* :func:`plan` -- one entry point: ``method="exact"``, ``"search"``, ``"rollout"`` or
+  ``"auto"`` (policy search, then the exact planner: never fails on a reachable goal);
 * :mod:`.exact` -- :func:`shortest_path`, the exact planner (bidirectional BFS over cell sets),
   the baseline for trained policies and the source of demonstrations;
 * :mod:`.search` -- :func:`policy_search`, beam search guided by a trained policy;
