@@ -58,6 +58,8 @@ def test_bad_shape_is_a_clear_error():
             torch.zeros(2, 3, 2, dtype=torch.long), torch.zeros(2, 3, 2, dtype=torch.long)
         )
     line = lattice.line_configuration(3)
+    with pytest.raises(ValueError, match="do not fit starts"):
+        moves_lower_bound(line, lattice.line_configuration(4))
     with pytest.raises(ValueError, match="module 0 at the origin"):
         moves_lower_bound(line + 1, line)
     with pytest.raises(ValueError, match="contain the origin"):

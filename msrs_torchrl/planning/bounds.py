@@ -67,9 +67,11 @@ def moves_lower_bound(starts: torch.Tensor, goals: torch.Tensor, chunk: int = 64
     single = starts.dim() == 2
     starts = starts[None] if single else starts
     goals = goals[None] if goals.dim() == 2 else goals
-    goals = goals.expand_as(starts)
     if starts.shape[-1] != 3 or starts.dim() != 3:
         raise ValueError(f"starts must be (P, n, 3) or (n, 3), got {tuple(starts.shape)}")
+    if goals.shape[-2:] != starts.shape[-2:] or goals.shape[0] not in (1, starts.shape[0]):
+        raise ValueError(f"goals of shape {tuple(goals.shape)} do not fit starts of shape {tuple(starts.shape)}")
+    goals = goals.expand_as(starts)
     if starts[:, 0].ne(0).any():
         raise ValueError("every start must have module 0 at the origin (lattice.origin_first)")
     if not goals.eq(0).all(-1).any(-1).all():
