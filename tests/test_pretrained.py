@@ -102,3 +102,16 @@ def test_pretrained_factorised_eight_module_network_at_ten_modules():
     goals = lattice.random_growth_goals(10, 100, generator=torch.Generator().manual_seed(123), avoid=start)
     result = msrs_torchrl.run_episodes(policy, start.expand(100, -1, -1), goals, default_max_steps(10), mode="loop_free", seed=5)
     assert result.success_rate >= 0.92
+
+
+def test_pretrained_ten_module_policy():
+    """pretrained/modules10.pt (the 10-module preset, continued from the 8-module factorised
+    run): measured over 20 x 100 goals 99.05% loop-free greedy at 10 modules (README); the
+    floor leaves about 4 standard deviations for sampling noise on 100 goals."""
+    torch.set_num_threads(1)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "modules10.pt")
+    assert policy.num_modules == 10
+    start = lattice.line_configuration(10)
+    goals = lattice.random_growth_goals(10, 100, generator=torch.Generator().manual_seed(123), avoid=start)
+    result = msrs_torchrl.run_episodes(policy, start.expand(100, -1, -1), goals, policy.config["env"]["max_steps"], mode="loop_free", seed=5)
+    assert result.success_rate >= 0.95
