@@ -11,16 +11,19 @@ from msrs_torchrl import lattice
 PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
 
 
+def from_the_line(policy, modules: int, count: int, max_steps: int, mode: str, **options):
+    """The paper's protocol on ``count`` fresh goals (seed 123): the goals and the episodes."""
+    start = lattice.line_configuration(modules)
+    goals = lattice.random_growth_goals(modules, count, generator=torch.Generator().manual_seed(123), avoid=start)
+    return goals, msrs_torchrl.run_episodes(policy, start.expand(count, -1, -1), goals, max_steps, mode=mode, **options)
+
+
 @pytest.mark.parametrize("modules, greedy, floor", [(4, True, 0.99), (4, False, 0.98), (6, False, 0.90), (6, True, 0.85)])
 def test_pretrained_policy_on_fresh_goals(modules, greedy, floor):
     torch.set_num_threads(1)
     policy = msrs_torchrl.load_policy(PRETRAINED / f"modules{modules}.pt", num_modules=modules)
     cfg = policy.config
-    start = lattice.line_configuration(modules)
-    goals = lattice.random_growth_goals(modules, 300, generator=torch.Generator().manual_seed(123), avoid=start)
-    result = msrs_torchrl.run_episodes(
-        policy, start.expand(300, -1, -1), goals, cfg["env"]["max_steps"], mode="greedy" if greedy else "sampled", seed=5
-    )
+    _, result = from_the_line(policy, modules, 300, cfg["env"]["max_steps"], "greedy" if greedy else "sampled", seed=5)
     # Measured over 20 x 100 goals (README): 4 modules 99.85% sampled / 100% greedy,
     # 6 modules (gradient_steps_per_epoch=80, seed 2) 95.75% sampled / 92.35% greedy; the
     # floors leave about 3.5 standard deviations for sampling noise on 300 goals.
@@ -36,8 +39,7 @@ def test_pretrained_eight_module_policy_guides_search_to_every_goal():
     policy = msrs_torchrl.load_policy(PRETRAINED / "modules8.pt", num_modules=8)
     max_steps = policy.config["env"]["max_steps"]
     start = lattice.line_configuration(8)
-    goals = lattice.random_growth_goals(8, 300, generator=torch.Generator().manual_seed(123), avoid=start)
-    result = msrs_torchrl.run_episodes(policy, start.expand(300, -1, -1), goals, max_steps, mode="loop_free")
+    goals, result = from_the_line(policy, 8, 300, max_steps, "loop_free")
     assert result.success_rate >= 0.58  # about 3.5 standard deviations below the measured rate
     for goal in goals[:8]:
         actions = plan(start, goal, method="search", policy=policy, beam_width=512, max_depth=max_steps)
@@ -57,9 +59,7 @@ def test_pretrained_factorised_network_at_its_own_and_another_module_count(modul
     torch.set_num_threads(1)
     policy = msrs_torchrl.load_policy(PRETRAINED / "factorised4.pt", num_modules=modules)
     assert policy.trained_num_modules == 4 and policy.num_modules == modules
-    start = lattice.line_configuration(modules)
-    goals = lattice.random_growth_goals(modules, 300, generator=torch.Generator().manual_seed(123), avoid=start)
-    result = msrs_torchrl.run_episodes(policy, start.expand(300, -1, -1), goals, default_max_steps(modules), mode=mode, seed=5)
+    _, result = from_the_line(policy, modules, 300, default_max_steps(modules), mode, seed=5)
     assert result.success_rate >= floor
 
 
@@ -71,9 +71,7 @@ def test_pretrained_factorised_curriculum_network_at_eight_modules():
 
     torch.set_num_threads(1)
     policy = msrs_torchrl.load_policy(PRETRAINED / "factorised6.pt", num_modules=8)
-    start = lattice.line_configuration(8)
-    goals = lattice.random_growth_goals(8, 200, generator=torch.Generator().manual_seed(123), avoid=start)
-    result = msrs_torchrl.run_episodes(policy, start.expand(200, -1, -1), goals, default_max_steps(8), mode="loop_free", seed=5)
+    _, result = from_the_line(policy, 8, 200, default_max_steps(8), "loop_free", seed=5)
     assert result.success_rate >= 0.95
 
 
@@ -98,9 +96,7 @@ def test_pretrained_factorised_eight_module_network_at_ten_modules():
 
     torch.set_num_threads(1)
     policy = msrs_torchrl.load_policy(PRETRAINED / "factorised8.pt", num_modules=10)
-    start = lattice.line_configuration(10)
-    goals = lattice.random_growth_goals(10, 100, generator=torch.Generator().manual_seed(123), avoid=start)
-    result = msrs_torchrl.run_episodes(policy, start.expand(100, -1, -1), goals, default_max_steps(10), mode="loop_free", seed=5)
+    _, result = from_the_line(policy, 10, 100, default_max_steps(10), "loop_free", seed=5)
     assert result.success_rate >= 0.92
 
 
@@ -111,7 +107,5 @@ def test_pretrained_ten_module_policy():
     torch.set_num_threads(1)
     policy = msrs_torchrl.load_policy(PRETRAINED / "modules10.pt")
     assert policy.num_modules == 10
-    start = lattice.line_configuration(10)
-    goals = lattice.random_growth_goals(10, 100, generator=torch.Generator().manual_seed(123), avoid=start)
-    result = msrs_torchrl.run_episodes(policy, start.expand(100, -1, -1), goals, policy.config["env"]["max_steps"], mode="loop_free", seed=5)
+    _, result = from_the_line(policy, 10, 100, policy.config["env"]["max_steps"], "loop_free", seed=5)
     assert result.success_rate >= 0.95
