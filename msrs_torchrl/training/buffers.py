@@ -13,14 +13,21 @@ from torchrl.data.replay_buffers.storages import Storage
 
 from msrs_torchrl.training.her import HindsightRelabel, RewardFn
 
-__all__ = ["make_her_replay_buffer", "tag_rows", "ROW_KEY"]
+__all__ = ["make_her_replay_buffer", "tag_rows", "ROW_KEY", "UNSTORED_KEYS"]
 
 #: Key of the row ids written by :func:`tag_rows`.
 ROW_KEY = "row_id"
 
 
-def tag_rows(data: TensorDictBase, epoch: int) -> TensorDictBase:
-    """Give every row of a ``[B, T]`` collector batch an id unique over the run (``ROW_KEY``)."""
+#: Collector outputs no update reads, left out of the replay buffer: the policy's logits (41% of
+#: a stored 4-module transition's bytes, and every sample copies them) and RewardSum's totals.
+UNSTORED_KEYS = ("logits", "episode_reward", ("next", "episode_reward"))
+
+
+def tag_rows(data: TensorDictBase, epoch: int, drop=UNSTORED_KEYS) -> TensorDictBase:
+    """The rows of a ``[B, T]`` collector batch to store: without the ``drop`` keys, each row
+    with an id unique over the run (``ROW_KEY``). ``data`` itself keeps its keys."""
+    data = data.exclude(*drop)
     rows = torch.arange(data.shape[0], dtype=torch.int64) + epoch * data.shape[0]
     data.set(ROW_KEY, rows[:, None].expand(data.shape).clone())
     return data

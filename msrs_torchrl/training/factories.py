@@ -80,8 +80,7 @@ def make_models(cfg: DictConfig, action_spec, device: str = "cpu"):
     )
     qvalue = make_qvalue(n, num_actions, module=build_network(n, num_actions, cfg.network))
     if cfg.compile:  # in place: the state dicts (and so the checkpoints) keep their keys
-        network.compile()
-        qvalue.module.compile()
+        network.compile()  # the collection policy's; the loss compiles its own function (make_loss)
     return policy.to(device), loss_actor.to(device), qvalue.to(device)
 
 
@@ -98,6 +97,8 @@ def make_loss(cfg: DictConfig, loss_actor, qvalue, num_actions: int, device: str
         delay_qvalue=True,
     )
     loss.make_value_estimator(gamma=cfg.loss.gamma)
+    if cfg.compile:
+        loss.compile_losses()
     loss = loss.to(device)  # log alpha and the target copies too, before SoftUpdate links them
     updater = SoftUpdate(loss, tau=cfg.loss.tau)
     return loss, updater

@@ -18,6 +18,10 @@ its math, and changes what is computed and how:
   actor, masked or not) and the value estimator TorchRL's default TD(0); anything else takes
   TorchRL's own path, same losses.
 
+``compile_losses()`` (``compile=true``) compiles the direct path's tensor function with
+``torch.compile``: the losses and their backward as fused kernels (same math; compiled kernels
+round differently).
+
 ``tests/test_sac_loss.py`` checks losses and gradients against ``DiscreteSACLoss``.
 """
 
@@ -25,9 +29,12 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from torch.distributions import Categorical
 from torchrl.objectives import DiscreteSACLoss
 from torchrl.objectives.utils import distance_loss
 from torchrl.objectives.value import TD0Estimator
+
+from msrs_torchrl.networks.distributions import LOG_PROB_FLOOR, MaskedCategorical
 
 __all__ = ["LeanDiscreteSACLoss"]
 
@@ -44,16 +51,35 @@ class LeanDiscreteSACLoss(DiscreteSACLoss):
             return self._torchrl_forward(tensordict, actor_step)
         actor, head = direct
         next_td = tensordict.get("next")
-        with torch.no_grad():
-            next_prob, _ = self._policy(actor, head, next_td)
-            next_log_prob = torch.log(torch.where(next_prob == 0, 1e-8, next_prob))  # as DiscreteSACLoss
-            next_q = self._critics(self.target_qvalue_network_params, next_td)
-            next_value = (next_prob * (next_q.amin(0) - self._alpha * next_log_prob)).sum(-1, keepdim=True)
-            keys = self.value_estimator.tensor_keys
-            not_terminated = (~next_td.get(keys.terminated)).to(next_value.dtype)
-            target_value = (next_td.get(keys.reward) + self.value_estimator.gamma * not_terminated * next_value).squeeze(-1)
-        action_value = self._critics(self.qvalue_network_params, tensordict)
-        return self._losses(tensordict, action_value, target_value, actor_step, lambda: self._policy(actor, head, tensordict))
+        keys = self.value_estimator.tensor_keys
+
+        def inputs(td, module):
+            return tuple(td.get(k) for k in module.in_keys)
+
+        def head_inputs(td):  # what the distribution reads besides the logits (the mask)
+            return tuple(td.get(key) for key in head.in_keys if key not in actor.out_keys)
+
+        losses = self.__dict__.get("_compiled_losses", _tensor_losses)
+        out = losses(
+            actor, self.qvalue_network.module, head,
+            self._stacked(self.qvalue_network_params), self._stacked(self.target_qvalue_network_params),
+            self.log_alpha, self.target_entropy, self.value_estimator.gamma,
+            inputs(tensordict, actor), inputs(next_td, actor), head_inputs(tensordict), head_inputs(next_td),
+            inputs(tensordict, self.qvalue_network), inputs(next_td, self.qvalue_network),
+            tensordict.get(self.tensor_keys.action), next_td.get(keys.reward), next_td.get(keys.terminated),
+            actor_step,
+        )
+        return TensorDict(out, batch_size=[])
+
+    def compile_losses(self, **compile_kwargs) -> None:
+        """Compile the direct path's tensor function with ``torch.compile`` (``compile=true``):
+        a few tens of seconds of warm-up on the first actor and critic steps."""
+        self.__dict__["_compiled_losses"] = torch.compile(_tensor_losses, **compile_kwargs)
+
+    @staticmethod
+    def _stacked(params: TensorDictBase) -> dict[str, torch.Tensor]:
+        """Stacked critic parameters named as the inner module names them."""
+        return params.get("module").flatten_keys(".").to_dict()
 
     def _torchrl_forward(self, tensordict: TensorDictBase, actor_step: bool) -> TensorDictBase:
         """The same losses through TorchRL's own helpers (any actor ``DiscreteSACLoss`` takes)."""
@@ -90,36 +116,75 @@ class LeanDiscreteSACLoss(DiscreteSACLoss):
 
     def _direct_networks(self):
         """``(logits module, distribution module)`` when the actor is a logits
-        ``TensorDictModule`` followed by its distribution (as :func:`make_actor` builds it) and
-        the value estimator is TD(0), the one target written out here; else None."""
+        ``TensorDictModule`` followed by its distribution (as :func:`make_actor` builds it), the
+        value estimator is TD(0) and the critic loss l2 (what is written out here); else None."""
         try:
             logits, head = self.actor_network.module
             head.distribution_class, head.dist_keys, logits.out_keys  # noqa: B018  (their presence)
         except (AttributeError, TypeError, ValueError):
             return None
-        if type(self.value_estimator) is not TD0Estimator or not hasattr(self.qvalue_network, "in_keys"):
+        if self.loss_function != "l2" or type(self.value_estimator) is not TD0Estimator or not hasattr(self.qvalue_network, "in_keys"):
             return None
         return logits, head
 
-    @staticmethod
-    def _policy(logits_module, head, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(probs, log-probs)`` of the actor's distribution on ``td``: the distribution
-        ``get_dist`` builds, from the logits and the tensors it reads. The actor's parameters are
-        the loss's own: TorchRL keeps, not copies, an actor without target network."""
-        logits = logits_module.module(*[td.get(k) for k in logits_module.in_keys])
-        produced = dict(zip(logits_module.out_keys, [logits]))
-        kwargs = {name: produced[key] if key in produced else td.get(key) for name, key in zip(head.dist_keys, head.in_keys)}
-        dist = head.distribution_class(**kwargs, **head.distribution_kwargs)
-        return dist.probs, dist.logits
 
-    def _critics(self, params: TensorDictBase, td: TensorDictBase) -> torch.Tensor:
-        """``(num_qvalue_nets, *batch, num_actions)``: each critic on its slice of the stacked
-        parameters, one after the other (under vmap, as TorchRL runs them, LayerNorm and Linear
-        with per-critic weights split into extra elementwise passes: slower here, in float32
-        and more so under bf16 autocast)."""
-        stacked = params.get("module").flatten_keys(".").to_dict()  # named as the inner module names them
-        inputs = tuple(td.get(k) for k in self.qvalue_network.in_keys)
-        return torch.stack([
-            torch.func.functional_call(self.qvalue_network.module, {name: p[i] for name, p in stacked.items()}, inputs)
-            for i in range(self.num_qvalue_nets)
-        ])
+
+def _policy(logits_module, head, logits_inputs, head_inputs) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(probs, log-probs)`` of the actor's distribution: the distribution ``get_dist`` builds
+    from the logits and the tensors it reads (the mask). Our :class:`MaskedCategorical` and
+    torch's ``Categorical`` are written out (so ``torch.compile`` traces them); any other
+    distribution is built as TorchRL builds it. The actor's parameters are the loss's own:
+    TorchRL keeps, not copies, an actor without target network."""
+    logits = logits_module.module(*logits_inputs)
+    if head.distribution_class is MaskedCategorical:
+        (mask,) = head_inputs
+        log_prob = torch.log_softmax(logits.masked_fill(~mask, head.distribution_kwargs.get("neg_inf", -1e9)), -1)
+        log_prob = log_prob.clamp(min=LOG_PROB_FLOOR)
+        return torch.softmax(log_prob, -1).masked_fill(~mask, 0.0), log_prob
+    if head.distribution_class is Categorical and not head_inputs:
+        log_prob = logits - logits.logsumexp(-1, keepdim=True)
+        return torch.softmax(log_prob, -1), log_prob
+    read = iter(head_inputs)
+    kwargs = {name: logits if key in logits_module.out_keys else next(read) for name, key in zip(head.dist_keys, head.in_keys)}
+    dist = head.distribution_class(**kwargs, **head.distribution_kwargs)
+    return dist.probs, dist.logits
+
+
+def _critics(qnet, stacked: dict[str, torch.Tensor], inputs: tuple) -> torch.Tensor:
+    """``(num_qvalue_nets, *batch, num_actions)``: each critic on its slice of the stacked
+    parameters, one after the other (under vmap, as TorchRL runs them, LayerNorm and Linear
+    with per-critic weights split into extra elementwise passes; one batched matmul over both
+    critics was slower here too)."""
+    num = next(iter(stacked.values())).shape[0]
+    return torch.stack([
+        torch.func.functional_call(qnet, {name: p[i] for name, p in stacked.items()}, inputs) for i in range(num)
+    ])
+
+
+def _tensor_losses(
+    actor, qnet, head, params, target_params, log_alpha, target_entropy, gamma,
+    actor_in, next_actor_in, mask_in, next_mask_in, q_in, next_q_in, action, reward, terminated, actor_step: bool,
+) -> dict[str, torch.Tensor]:
+    """The discrete SAC losses on plain tensors: TD(0) target from the target critics and the
+    actor's next-state distribution, the twin critics' l2 loss, and on actor steps the actor
+    and alpha losses from the critics' detached Q-values (``DiscreteSACLoss``'s math)."""
+    alpha = log_alpha.detach().exp()
+    with torch.no_grad():
+        next_prob, _ = _policy(actor, head, next_actor_in, next_mask_in)
+        next_log_prob = torch.log(torch.where(next_prob == 0, 1e-8, next_prob))  # as DiscreteSACLoss
+        next_q = _critics(qnet, target_params, next_q_in)
+        next_value = (next_prob * (next_q.amin(0) - alpha * next_log_prob)).sum(-1, keepdim=True)
+        target_value = (reward + gamma * (~terminated).to(next_value.dtype) * next_value).squeeze(-1)
+    action_value = _critics(qnet, params, q_in)
+    index = action.expand((action_value.shape[0], *action.shape)).unsqueeze(-1)
+    chosen = action_value.gather(-1, index).squeeze(-1)
+    out = {"loss_qvalue": (chosen - target_value).pow(2).sum(0).mean()}  # distance_loss "l2"
+    if actor_step:
+        prob, log_prob = _policy(actor, head, actor_in, mask_in)
+        min_q = action_value.detach().amin(0)  # amin: no indices, several times faster than min
+        out["loss_actor"] = (prob * (alpha * log_prob - min_q)).sum(-1).mean()
+        expected_log_prob = (log_prob * prob).sum(-1).detach()
+        out["loss_alpha"] = (-log_alpha * (expected_log_prob + target_entropy)).mean()
+        out["alpha"] = alpha
+        out["entropy"] = -expected_log_prob.mean()
+    return out
