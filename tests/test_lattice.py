@@ -393,3 +393,45 @@ def test_rules_on_arbitrary_cell_sets(cells):
     if connected:
         assert lattice.cut_modules(positions).tolist() == py_cut(cells)
         assert lattice.valid_action_mask(positions).tolist() == py_mask(cells)
+
+
+def _shape_counts(goals: torch.Tensor, n: int) -> torch.Tensor:
+    """How often each of ``all_shapes(n)`` occurs among ``goals`` (every goal must be one)."""
+    reference = lattice.cell_keys(lattice.all_shapes(n)).sort(-1).values
+    drawn = lattice.cell_keys(goals).sort(-1).values
+    unique, inverse = torch.unique(torch.cat([reference, drawn]), dim=0, return_inverse=True)
+    assert len(unique) == len(reference)  # nothing outside the enumeration
+    return torch.bincount(inverse[len(reference):], minlength=len(unique))
+
+
+@pytest.mark.parametrize("n, base, per_shape", [(4, 2, 30), (5, 3, 12)])
+def test_rejection_sampler_is_uniform_over_all_shapes(n, base, per_shape):
+    from scipy.stats import chisquare
+
+    count = per_shape * len(lattice.all_shapes(n))
+    goals = lattice.rejection_uniform_shapes(n, count, torch.Generator().manual_seed(0), base=base)
+    assert (goals[:, 0] == 0).all() and lattice.is_connected(goals).all()
+    counts = _shape_counts(goals, n)
+    assert (counts > 0).all()
+    assert chisquare(counts.numpy()).pvalue > 1e-3
+
+
+def test_rejection_sampler_without_its_rejection_step_is_not_uniform(monkeypatch):
+    """The chi-square test above can fail: the growth proposal alone is far from uniform."""
+    from scipy.stats import chisquare
+
+    from msrs_torchrl.lattice import uniform
+
+    monkeypatch.setattr(uniform, "_log_proposal_weight", lambda keys, m, steps: torch.full((len(keys),), -1e9, dtype=torch.float64))  # accept every proposal
+    goals = lattice.rejection_uniform_shapes(4, 30 * 344, torch.Generator().manual_seed(0), base=2)
+    assert chisquare(_shape_counts(goals, 4).numpy()).pvalue < 1e-6
+
+
+def test_uniform_goals_above_the_enumerated_sizes_are_valid_and_avoid_the_start():
+    start = lattice.line_configuration(9)
+    goals = lattice.uniform_shape_goals(9, 40, torch.Generator().manual_seed(1), avoid=start)
+    assert goals.shape == (40, 9, 3) and (goals[:, 0] == 0).all()
+    assert lattice.is_connected(goals).all()
+    assert not lattice.matches_goal(goals, start.expand_as(goals)).any()
+    again = lattice.uniform_shape_goals(9, 40, torch.Generator().manual_seed(1), avoid=start)
+    assert torch.equal(goals, again)  # seeded

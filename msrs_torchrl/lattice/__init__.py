@@ -10,6 +10,8 @@
   against and fall back to (matmul mask, hop-based cut modules, batch-first programme);
 * :mod:`~msrs_torchrl.lattice.shapes`: starts and goals (line, random growth, random
   configurations, uniform over all shapes);
+* :mod:`~msrs_torchrl.lattice.uniform`: exact uniform draws over all shapes where enumerating
+  them is out of reach (rejection sampling, above 8 modules);
 * :mod:`~msrs_torchrl.lattice.validation`: checks of user-supplied configurations.
 
 Everything is importable from here: ``from msrs_torchrl import lattice; lattice.valid_action_mask(x)``.
@@ -42,6 +44,7 @@ from msrs_torchrl.lattice.shapes import (
     sample_starts,
     uniform_shape_goals,
 )
+from msrs_torchrl.lattice.uniform import rejection_uniform_shapes
 from msrs_torchrl.lattice.validation import validate_configurations
 
 __all__ = [
@@ -69,5 +72,6 @@ __all__ = [
     "random_configurations",
     "all_shapes",
     "uniform_shape_goals",
+    "rejection_uniform_shapes",
     "validate_configurations",
 ]

@@ -90,6 +90,12 @@ def cell_keys(cells: torch.Tensor) -> torch.Tensor:
     return (shifted[..., 0] * KEY_BASE + shifted[..., 1]) * KEY_BASE + shifted[..., 2]
 
 
+def cells_of_keys(keys: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`cell_keys`, ``(...) -> (..., 3)``."""
+    places = torch.tensor([KEY_BASE * KEY_BASE, KEY_BASE, 1], device=keys.device)
+    return torch.div(keys[..., None], places, rounding_mode="floor") % KEY_BASE - KEY_OFFSET
+
+
 def flatten_batch(positions: torch.Tensor):
     """``(*batch, n, 3) -> ((B, n, 3), batch)``."""
     batch_shape = positions.shape[:-2]

@@ -8,11 +8,15 @@ import functools
 import torch
 
 from msrs_torchrl.lattice.distance import matches_goal
-from msrs_torchrl.lattice.geometry import FACES, KEY_BASE, KEY_OFFSET, cell_keys
+from msrs_torchrl.lattice.geometry import FACES, cell_keys, cells_of_keys
+from msrs_torchrl.lattice.uniform import rejection_uniform_shapes
 
 #: Goal distributions: the paper's random growth, uniform over every shape, or a mixture of the
 #: two (each goal from either with probability 1/2).
 GOAL_SAMPLERS = ("growth", "uniform", "mixed")
+#: Largest module count whose uniform goals index :func:`all_shapes` (1,303,304 sets for n = 8,
+#: built in about 40 s); above it they come from the rejection sampler.
+ENUMERATED_UNIFORM = 8
 #: Start distributions: the paper's line, random labelled configurations, or a mixture of the two.
 START_SAMPLERS = ("line", "random", "mixed")
 
@@ -111,7 +115,7 @@ def random_growth_goals(
         add = growing > (cells == candidate).any(0)  # growing and not present
         keys.scatter_(0, torch.where(add, count, num_modules)[None], candidate)
         count += add
-    return _cells_of_keys(cells.T.contiguous()).to(device)
+    return cells_of_keys(cells.T.contiguous()).to(device)
 
 
 @functools.lru_cache(maxsize=8)
@@ -119,12 +123,6 @@ def _growth_constants(device: torch.device) -> tuple[int, torch.Tensor]:
     """The origin's cell key and the key steps of the six faces."""
     origin = int(cell_keys(torch.zeros(3, dtype=torch.int64)))
     return origin, (cell_keys(FACES) - origin).to(device)
-
-
-def _cells_of_keys(keys: torch.Tensor) -> torch.Tensor:
-    """Inverse of :func:`~msrs_torchrl.lattice.geometry.cell_keys`, ``(...) -> (..., 3)``."""
-    places = torch.tensor([KEY_BASE * KEY_BASE, KEY_BASE, 1], device=keys.device)
-    return torch.div(keys[..., None], places, rounding_mode="floor") % KEY_BASE - KEY_OFFSET
 
 
 def random_configurations(
@@ -159,7 +157,7 @@ def all_shapes(num_modules: int) -> torch.Tensor:
         row, col = fresh.nonzero(as_tuple=True)
         grown = torch.cat([keys[row], neighbours[row, col][:, None]], dim=1).sort(dim=1).values
         keys = torch.unique(grown, dim=0)
-    return origin_first(_cells_of_keys(keys))  # so that a shape doubles as a labelled configuration
+    return origin_first(cells_of_keys(keys))  # so that a shape doubles as a labelled configuration
 
 
 def uniform_shape_goals(
@@ -170,16 +168,28 @@ def uniform_shape_goals(
     device: torch.device | str = "cpu",
 ) -> torch.Tensor:
     """Goals drawn uniformly over :func:`all_shapes` (every cell set containing the origin);
-    goals matching ``avoid`` are redrawn."""
-    shapes = all_shapes(num_modules)
+    goals matching ``avoid`` are redrawn. Up to :data:`ENUMERATED_UNIFORM` modules the draw
+    indexes the enumeration; above, where it is out of reach (82.9 million sets for n = 10),
+    :func:`~msrs_torchrl.lattice.uniform.rejection_uniform_shapes` draws from the same
+    distribution exactly (on the CPU generator)."""
     gen_device = generator.device if generator is not None else torch.device("cpu")
-    goals = shapes[torch.randint(len(shapes), (batch,), generator=generator, device=gen_device).cpu()]
+    if num_modules > ENUMERATED_UNIFORM:
+        if gen_device.type != "cpu":
+            raise ValueError(f"uniform goals above {ENUMERATED_UNIFORM} modules need a CPU generator")
+
+        def draw(k):
+            return rejection_uniform_shapes(num_modules, k, generator=generator)
+    else:
+        shapes = all_shapes(num_modules)
+
+        def draw(k):
+            return shapes[torch.randint(len(shapes), (k,), generator=generator, device=gen_device).cpu()]
+    goals = draw(batch)
     if avoid is not None:
         avoid = avoid.cpu().expand_as(goals)
         bad = matches_goal(goals, avoid)
         while bad.any():
-            redraw = torch.randint(len(shapes), (int(bad.sum()),), generator=generator, device=gen_device)
-            goals[bad] = shapes[redraw.cpu()]
+            goals[bad] = draw(int(bad.sum()))
             bad = matches_goal(goals, avoid)
     return goals.to(device)
 
