@@ -18,6 +18,21 @@ def time_ms(fn, repeats: int, reduce=statistics.median, warmup: int = 3) -> floa
     return reduce(times) * 1e3
 
 
+def time_pair_ms(first, second, repeats: int, reduce=statistics.median, warmup: int = 3) -> tuple[float, float]:
+    """:func:`time_ms` of two functions with their calls interleaved (first, second, first, ...),
+    so that a change of the machine's speed during the run (a shared host) affects both alike."""
+    for _ in range(warmup):
+        first()
+        second()
+    times: tuple[list, list] = ([], [])
+    for _ in range(repeats):
+        for fn, out in zip((first, second), times):
+            start = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - start)
+    return reduce(times[0]) * 1e3, reduce(times[1]) * 1e3
+
+
 def preset_update(overrides, measure, epochs: int = 2):
     """The preset's environment, policy, replay buffer and ``SACUpdate``, built as ``train(cfg)``
     builds them (untrained networks), after ``epochs`` collection epochs into the buffer.

@@ -2,11 +2,14 @@
 
     python benchmarks/train_speed.py                    # 4 and 6 modules, 20 epochs each
     python benchmarks/train_speed.py --modules 4 --epochs 50 --threads 1
+    python benchmarks/train_speed.py --threads 1 --variants "" compile=true threads=2   # side by side
 
 Runs ``train.py modules=N epochs=E`` in a temporary directory and reads its CSV log:
 ``env_steps_per_s`` is collection (policy + env + collector) only, ``gradient_steps_per_s``
 the update phase (sampling, HER relabelling, loss, optimisers) only; the epoch time covers
-both. The first epoch is left out (start-up).
+both. The first epoch is left out (start-up, and ``compile=true``'s compilation, whose time is
+printed separately as the first epoch's excess over the median). ``--variants``: one run per
+preset and variant, each a space-separated list of extra overrides ("" = none).
 """
 
 from __future__ import annotations
@@ -33,22 +36,26 @@ def main() -> None:
     parser.add_argument("--modules", nargs="+", default=["4", "6"])
     parser.add_argument("--epochs", type=int, default=20)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--variants", nargs="+", default=[""], help='extra overrides per run, e.g. "" compile=true')
     args = parser.parse_args()
-    print(f"{'preset':>6} {'epochs':>6} {'env steps/s':>12} {'grad steps/s':>13} {'s/epoch':>8} {'preset epochs':>13} {'est. preset time':>17}")
+    print(f"{'preset':>6} {'variant':<22} {'epochs':>6} {'env steps/s':>12} {'grad steps/s':>13} {'s/epoch':>8} "
+          f"{'1st epoch extra s':>17} {'preset epochs':>13} {'est. preset time':>17}")
     for preset in args.modules:
-        with tempfile.TemporaryDirectory() as tmp:
-            run_dir = Path(tmp) / "run"
-            cmd = [sys.executable, str(ROOT / "train.py"), f"modules={preset}", f"epochs={args.epochs}",
-                   f"threads={args.threads}", "eval.goals=0", "logger.progress=false", f"hydra.run.dir={run_dir}"]
-            subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True)
-            env_rate = statistics.median(read(run_dir, "env_steps_per_s")[1:])
-            grad_rate = statistics.median(read(run_dir, "gradient_steps_per_s")[1:])
-            frames = read(run_dir, "frames")
-            frames_per_epoch = frames[0]
-            cfg = compose_config("config", [f"modules={preset}"])
-            epoch_s = frames_per_epoch / env_rate + cfg.gradient_steps_per_epoch / grad_rate
-            print(f"{preset:>6} {args.epochs:>6} {env_rate:>12,.0f} {grad_rate:>13,.1f} {epoch_s:>8.2f} "
-                  f"{cfg.epochs:>13} {epoch_s * cfg.epochs / 60:>14.1f} min", flush=True)
+        for variant in args.variants:
+            with tempfile.TemporaryDirectory() as tmp:
+                run_dir = Path(tmp) / "run"
+                cmd = [sys.executable, str(ROOT / "train.py"), f"modules={preset}", f"epochs={args.epochs}",
+                       f"threads={args.threads}", "eval.goals=0", "logger.progress=false", f"hydra.run.dir={run_dir}",
+                       *variant.split()]
+                subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True)
+                env_rates, grad_rates = read(run_dir, "env_steps_per_s"), read(run_dir, "gradient_steps_per_s")
+                env_rate, grad_rate = statistics.median(env_rates[1:]), statistics.median(grad_rates[1:])
+                frames_per_epoch = read(run_dir, "frames")[0]
+                cfg = compose_config("config", [f"modules={preset}"])
+                epoch_s = frames_per_epoch / env_rate + cfg.gradient_steps_per_epoch / grad_rate
+                first_s = frames_per_epoch / env_rates[0] + cfg.gradient_steps_per_epoch / grad_rates[0]
+                print(f"{preset:>6} {variant or '-':<22} {args.epochs:>6} {env_rate:>12,.0f} {grad_rate:>13,.1f} {epoch_s:>8.2f} "
+                      f"{first_s - epoch_s:>17.1f} {cfg.epochs:>13} {epoch_s * cfg.epochs / 60:>14.1f} min", flush=True)
 
 
 if __name__ == "__main__":

@@ -5,7 +5,8 @@
 
 For each preset it loads the trained actor of ``pretrained/modules{n}.pt`` (a trained policy's
 peaked log-probabilities are what takes torch's slow ``exp`` path), fills the preset's replay
-buffer from a collector with it, and times as medians over ``--repeats`` (the gradient step: the mean):
+buffer from a collector with it, and times as medians over ``--repeats`` (the gradient step: the mean),
+the previous and today's calls interleaved:
 
 - ``policy call``: the actor on one collector batch of the preset's ``episodes_per_epoch``
   environments, with TorchRL's ``MaskedCategorical(neg_inf=-1e9)`` (previous) and with
@@ -16,7 +17,8 @@ buffer from a collector with it, and times as medians over ``--repeats`` (the gr
 - ``gradient step``: sample + losses + backward + Adam + delayed actor and target updates,
   averaged over an even number of steps (half of them actor steps): previous (TorchRL's
   distribution and loss, Adam per tensor) against today's ``SACUpdate`` (lean loss, fused Adam),
-  and today's against the same with ``compile=true`` (after its warm-up, which is printed);
+  and today's against the same with ``compile=true`` (the loss compiled, after its warm-up, which
+  is printed), with ``optim.bf16=true`` and with 2 torch threads (run it on an idle machine);
 - ``TorchRL helpers vs direct``: the loss and its backward through TorchRL's tensordict helpers
   (``LeanDiscreteSACLoss._torchrl_forward``: same math) against the networks called on the
   batch's tensors (today's ``forward``), actor and critic steps alternating;
@@ -35,7 +37,7 @@ from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModule
-from timing import time_ms
+from timing import time_pair_ms
 from torchrl.modules import MaskedCategorical as TorchRLMaskedCategorical
 from torchrl.modules import ProbabilisticActor
 from torchrl.objectives import DiscreteSACLoss, SoftUpdate
@@ -197,6 +199,15 @@ def bench_preset(n: int, repeats: int) -> None:
         total.backward()
         step[0] += 1
 
+    def two_threads_step(step=[0]):  # noqa: B006  (today's step with torch's 2 threads)
+        threads = torch.get_num_threads()
+        torch.set_num_threads(2)
+        try:
+            update(buffer.sample(), step[0])
+        finally:
+            torch.set_num_threads(threads)
+        step[0] += 1
+
     median, mean = statistics.median, statistics.mean
     rows = [
         (f"policy call ({envs} envs)", lambda: old_actor(observation.clone()), lambda: policy(observation.clone()), median),
@@ -208,6 +219,7 @@ def bench_preset(n: int, repeats: int) -> None:
         ("gradient step (sample + update)", old_step, new_step, mean),
         ("  today vs today with compile=true", new_step, compiled_step, mean),
         ("  today vs today with optim.bf16=true", new_step, bf16_step, mean),
+        ("  today, 1 thread vs 2 threads", new_step, two_threads_step, mean),
         ("loss + backward, TorchRL helpers vs direct", lambda: loss_step(lean._torchrl_forward),
          lambda: loss_step(lambda td, actor_step: lean(td, actor_step=actor_step)), mean),
         # two steps' products per call: halved below
@@ -215,7 +227,7 @@ def bench_preset(n: int, repeats: int) -> None:
     ]
     repeats = repeats + repeats % 2
     for name, old, new, reduce in rows:
-        before, after = time_ms(old, repeats, reduce, warmup=4), time_ms(new, repeats, reduce, warmup=4)
+        before, after = time_pair_ms(old, new, repeats, reduce, warmup=4)
         if name.endswith("matrix products alone"):
             before, after = before / 2, after / 2
         print(f"{n:>6} {cfg.buffer.batch_size:>6} {name:<34} {before:>9.2f} {after:>9.2f} {before / after:>6.2f}", flush=True)

@@ -196,3 +196,31 @@ def test_collection_samples_inverse_cdf_and_evaluation_multinomial(tmp_path):
 
     torch.save(policy_state(cfg, actor_network(policy)), tmp_path / "policy.pt")
     assert load_policy(tmp_path / "policy.pt").module[1].distribution_kwargs["sampler"] == "multinomial"
+
+
+def test_compiled_losses_equal_the_eager_ones(setup):
+    """``compile=true`` compiles the direct path's tensor function: same losses and gradients."""
+    lean, _, batch = setup
+
+    def losses_and_gradients(actor_step):
+        lean.zero_grad(set_to_none=True)
+        out = lean(batch.clone(), actor_step=actor_step)
+        total = out["loss_qvalue"] + (out["loss_actor"] + out["loss_alpha"] if actor_step else 0)
+        total.backward()
+        return out, [None if p.grad is None else p.grad.clone() for p in lean.parameters()]
+
+    eager = [losses_and_gradients(actor_step) for actor_step in (True, False)]
+    lean.compile_losses()
+    try:
+        compiled = [losses_and_gradients(actor_step) for actor_step in (True, False)]
+    finally:
+        del lean.__dict__["_compiled_losses"]  # the fixture's loss back to eager
+    for (out, grads), (comp_out, comp_grads) in zip(eager, compiled):
+        assert set(out.keys()) == set(comp_out.keys())
+        for key in out.keys():
+            torch.testing.assert_close(comp_out[key], out[key], rtol=1e-4, atol=1e-5)
+        assert sum(g is not None for g in grads) > 0
+        for a, b in zip(grads, comp_grads):
+            assert (a is None) == (b is None)
+            if a is not None:
+                torch.testing.assert_close(b, a, rtol=1e-3, atol=1e-5)
