@@ -14,7 +14,7 @@ threads: 0                # torch intra-op threads (0: torch's default)
 epochs: 500               # training epochs (the paper: 500 for 4 modules, 1200 for 6)
 time_limit_min: 0         # stop after the first epoch that ends past this training wall time (minutes; 0: no limit)
 gradient_steps_per_epoch: 40   # gradient steps after each epoch's collection (published code: 40)
-compile: false            # torch.compile the actor's and critics' networks (about 8% off a gradient step here, a few s warm-up)
+compile: false            # torch.compile the loss (forward and backward) and the policy network: 20-30 s warm-up, see the README
 resume: null              # a run directory to continue from its checkpoints/last.pt
 
 env:

@@ -9,15 +9,16 @@
 * :mod:`~msrs_torchrl.lattice.reference`: the direct implementation the tables are tested
   against and fall back to (matmul mask, hop-based cut modules, batch-first programme);
 * :mod:`~msrs_torchrl.lattice.shapes`: starts and goals (line, random growth, random
-  configurations, uniform over all shapes);
-* :mod:`~msrs_torchrl.lattice.uniform`: exact uniform draws over all shapes where enumerating
-  them is out of reach (rejection sampling, above 8 modules);
+  configurations; the goal samplers by name);
+* :mod:`~msrs_torchrl.lattice.uniform`: goals uniform over all shapes: the enumeration, and
+  exact rejection sampling where enumerating is out of reach (above 8 modules);
 * :mod:`~msrs_torchrl.lattice.validation`: checks of user-supplied configurations.
 
 Everything is importable from here: ``from msrs_torchrl import lattice; lattice.valid_action_mask(x)``.
 """
 
 from msrs_torchrl.lattice.distance import assignment_distance, matches_goal
+from msrs_torchrl.lattice.geometry import origin_first
 from msrs_torchrl.lattice.moves import (
     FACES,
     MAX_MODULES,
@@ -35,16 +36,13 @@ from msrs_torchrl.lattice.moves import (
 from msrs_torchrl.lattice.shapes import (
     GOAL_SAMPLERS,
     START_SAMPLERS,
-    all_shapes,
     line_configuration,
-    origin_first,
     random_configurations,
     random_growth_goals,
     sample_goals,
     sample_starts,
-    uniform_shape_goals,
 )
-from msrs_torchrl.lattice.uniform import rejection_uniform_shapes
+from msrs_torchrl.lattice.uniform import all_shapes, rejection_uniform_shapes, uniform_shape_goals
 from msrs_torchrl.lattice.validation import validate_configurations
 
 __all__ = [

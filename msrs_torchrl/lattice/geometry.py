@@ -96,6 +96,13 @@ def cells_of_keys(keys: torch.Tensor) -> torch.Tensor:
     return torch.div(keys[..., None], places, rounding_mode="floor") % KEY_BASE - KEY_OFFSET
 
 
+def origin_first(cells: torch.Tensor) -> torch.Tensor:
+    """The cells ``(*batch, n, 3)`` reordered so that the origin comes first (others keep
+    their order): a goal set that contains the origin then doubles as a configuration."""
+    order = (cells.abs().sum(-1) != 0).long().argsort(dim=-1, stable=True)
+    return cells.gather(-2, order[..., None].expand(*order.shape, 3))
+
+
 def flatten_batch(positions: torch.Tensor):
     """``(*batch, n, 3) -> ((B, n, 3), batch)``."""
     batch_shape = positions.shape[:-2]

@@ -1,5 +1,5 @@
-"""Starts and goals: the paper's line, random growth, random labelled configurations, and
-uniform draws over every shape."""
+"""Starts and goals: the paper's line, random growth, random labelled configurations, and the
+samplers by name (uniform goals over every shape come from :mod:`~msrs_torchrl.lattice.uniform`)."""
 
 from __future__ import annotations
 
@@ -7,25 +7,14 @@ import functools
 
 import torch
 
-from msrs_torchrl.lattice.distance import matches_goal
 from msrs_torchrl.lattice.geometry import FACES, cell_keys, cells_of_keys
-from msrs_torchrl.lattice.uniform import rejection_uniform_shapes
+from msrs_torchrl.lattice.uniform import uniform_shape_goals
 
 #: Goal distributions: the paper's random growth, uniform over every shape, or a mixture of the
 #: two (each goal from either with probability 1/2).
 GOAL_SAMPLERS = ("growth", "uniform", "mixed")
-#: Largest module count whose uniform goals index :func:`all_shapes` (1,303,304 sets for n = 8,
-#: built in about 40 s); above it they come from the rejection sampler.
-ENUMERATED_UNIFORM = 8
 #: Start distributions: the paper's line, random labelled configurations, or a mixture of the two.
 START_SAMPLERS = ("line", "random", "mixed")
-
-
-def origin_first(cells: torch.Tensor) -> torch.Tensor:
-    """The cells ``(*batch, n, 3)`` reordered so that the origin comes first (others keep
-    their order): a goal set that contains the origin then doubles as a configuration."""
-    order = (cells.abs().sum(-1) != 0).long().argsort(dim=-1, stable=True)
-    return cells.gather(-2, order[..., None].expand(*order.shape, 3))
 
 
 def sample_goals(
@@ -137,61 +126,6 @@ def random_configurations(
     order = torch.rand(batch, num_modules, generator=generator, device=shapes.device).argsort(-1)
     labelled = shapes.gather(1, order[..., None].expand(-1, -1, 3))
     return (labelled - labelled[:, :1]).to(device)
-
-
-@functools.lru_cache(maxsize=8)
-def all_shapes(num_modules: int) -> torch.Tensor:
-    """Every set of ``n`` face-connected cells that contains the origin, ``(count, n, 3)``.
-
-    Built level by level: every set of ``l + 1`` cells containing the origin is a set of
-    ``l`` such cells plus one face neighbour (remove a non-cut cell other than the origin),
-    so extending every set by every free neighbour and de-duplicating (rows of sorted
-    cell keys) enumerates them all. Counts: 344 for n = 4, 20,886 for n = 6 (fixed
-    polycubes times their n cells).
-    """
-    keys = cell_keys(torch.zeros(1, 1, 3, dtype=torch.int64)).reshape(1, 1)
-    face_keys = cell_keys(FACES) - cell_keys(torch.zeros(3, dtype=torch.int64))
-    for _ in range(1, num_modules):
-        neighbours = (keys[:, :, None] + face_keys).reshape(keys.shape[0], -1)  # (M, 6l)
-        fresh = ~(neighbours[:, :, None] == keys[:, None, :]).any(-1)
-        row, col = fresh.nonzero(as_tuple=True)
-        grown = torch.cat([keys[row], neighbours[row, col][:, None]], dim=1).sort(dim=1).values
-        keys = torch.unique(grown, dim=0)
-    return origin_first(cells_of_keys(keys))  # so that a shape doubles as a labelled configuration
-
-
-def uniform_shape_goals(
-    num_modules: int,
-    batch: int,
-    generator: torch.Generator | None = None,
-    avoid: torch.Tensor | None = None,
-    device: torch.device | str = "cpu",
-) -> torch.Tensor:
-    """Goals drawn uniformly over :func:`all_shapes` (every cell set containing the origin);
-    goals matching ``avoid`` are redrawn. Up to :data:`ENUMERATED_UNIFORM` modules the draw
-    indexes the enumeration; above, where it is out of reach (82.9 million sets for n = 10),
-    :func:`~msrs_torchrl.lattice.uniform.rejection_uniform_shapes` draws from the same
-    distribution exactly (on the CPU generator)."""
-    gen_device = generator.device if generator is not None else torch.device("cpu")
-    if num_modules > ENUMERATED_UNIFORM:
-        if gen_device.type != "cpu":
-            raise ValueError(f"uniform goals above {ENUMERATED_UNIFORM} modules need a CPU generator")
-
-        def draw(k):
-            return rejection_uniform_shapes(num_modules, k, generator=generator)
-    else:
-        shapes = all_shapes(num_modules)
-
-        def draw(k):
-            return shapes[torch.randint(len(shapes), (k,), generator=generator, device=gen_device).cpu()]
-    goals = draw(batch)
-    if avoid is not None:
-        avoid = avoid.cpu().expand_as(goals)
-        bad = matches_goal(goals, avoid)
-        while bad.any():
-            goals[bad] = draw(int(bad.sum()))
-            bad = matches_goal(goals, avoid)
-    return goals.to(device)
 
 
 # --------------------------------------------------------------------------- validation

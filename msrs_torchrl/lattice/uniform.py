@@ -1,9 +1,10 @@
-"""Uniform draws over every shape without enumerating them: exact rejection sampling.
+"""Goals uniform over every shape: the enumeration, and exact rejection sampling without it.
 
-``all_shapes(n)`` lists every set of ``n`` face-connected cells that contains the origin:
+:func:`all_shapes` lists every set of ``n`` face-connected cells that contains the origin:
 20,886 for n = 6 and 1,303,304 for n = 8 (40 s and 2.5 GB here), 82.9 million for n = 10
-(out of reach). :func:`rejection_uniform_shapes` draws from the same uniform distribution
-from the enumeration of a smaller size ``m`` only:
+(out of reach). :func:`uniform_shape_goals` indexes the enumeration up to
+:data:`ENUMERATED_UNIFORM` modules; above, :func:`rejection_uniform_shapes` draws from the same
+uniform distribution from the enumeration of a smaller size ``m`` only:
 
 1. propose: a uniform set of ``m`` cells (from ``all_shapes(m)``), grown to ``n`` cells by
    adding, ``n - m`` times, one of the current set's empty face neighbours, uniformly;
@@ -29,12 +30,72 @@ import math
 
 import torch
 
-from msrs_torchrl.lattice.geometry import FACES, cell_keys, cells_of_keys
+from msrs_torchrl.lattice.distance import matches_goal
+from msrs_torchrl.lattice.geometry import FACES, cell_keys, cells_of_keys, origin_first
 
-__all__ = ["rejection_uniform_shapes", "REJECTION_BASE"]
+__all__ = ["all_shapes", "uniform_shape_goals", "rejection_uniform_shapes", "ENUMERATED_UNIFORM", "REJECTION_BASE"]
+
+#: Largest module count whose uniform goals index :func:`all_shapes` (1,303,304 sets for n = 8,
+#: built in about 40 s); above it they come from the rejection sampler.
+ENUMERATED_UNIFORM = 8
 
 #: Size of the enumerated sets the rejection sampler grows from (all_shapes(7): 164,514 sets, 4 s).
 REJECTION_BASE = 7
+
+
+@functools.lru_cache(maxsize=8)
+def all_shapes(num_modules: int) -> torch.Tensor:
+    """Every set of ``n`` face-connected cells that contains the origin, ``(count, n, 3)``.
+
+    Built level by level: every set of ``l + 1`` cells containing the origin is a set of
+    ``l`` such cells plus one face neighbour (remove a non-cut cell other than the origin),
+    so extending every set by every free neighbour and de-duplicating (rows of sorted
+    cell keys) enumerates them all. Counts: 344 for n = 4, 20,886 for n = 6 (fixed
+    polycubes times their n cells).
+    """
+    keys = cell_keys(torch.zeros(1, 1, 3, dtype=torch.int64)).reshape(1, 1)
+    face_keys = cell_keys(FACES) - cell_keys(torch.zeros(3, dtype=torch.int64))
+    for _ in range(1, num_modules):
+        neighbours = (keys[:, :, None] + face_keys).reshape(keys.shape[0], -1)  # (M, 6l)
+        fresh = ~(neighbours[:, :, None] == keys[:, None, :]).any(-1)
+        row, col = fresh.nonzero(as_tuple=True)
+        grown = torch.cat([keys[row], neighbours[row, col][:, None]], dim=1).sort(dim=1).values
+        keys = torch.unique(grown, dim=0)
+    return origin_first(cells_of_keys(keys))  # so that a shape doubles as a labelled configuration
+
+
+def uniform_shape_goals(
+    num_modules: int,
+    batch: int,
+    generator: torch.Generator | None = None,
+    avoid: torch.Tensor | None = None,
+    device: torch.device | str = "cpu",
+) -> torch.Tensor:
+    """Goals drawn uniformly over :func:`all_shapes` (every cell set containing the origin);
+    goals matching ``avoid`` are redrawn. Up to :data:`ENUMERATED_UNIFORM` modules the draw
+    indexes the enumeration; above, where it is out of reach (82.9 million sets for n = 10),
+    :func:`~msrs_torchrl.lattice.uniform.rejection_uniform_shapes` draws from the same
+    distribution exactly (on the CPU generator)."""
+    gen_device = generator.device if generator is not None else torch.device("cpu")
+    if num_modules > ENUMERATED_UNIFORM:
+        if gen_device.type != "cpu":
+            raise ValueError(f"uniform goals above {ENUMERATED_UNIFORM} modules need a CPU generator")
+
+        def draw(k):
+            return rejection_uniform_shapes(num_modules, k, generator=generator)
+    else:
+        shapes = all_shapes(num_modules)
+
+        def draw(k):
+            return shapes[torch.randint(len(shapes), (k,), generator=generator, device=gen_device).cpu()]
+    goals = draw(batch)
+    if avoid is not None:
+        avoid = avoid.cpu().expand_as(goals)
+        bad = matches_goal(goals, avoid)
+        while bad.any():
+            goals[bad] = draw(int(bad.sum()))
+            bad = matches_goal(goals, avoid)
+    return goals.to(device)
 
 
 def rejection_uniform_shapes(
@@ -43,8 +104,6 @@ def rejection_uniform_shapes(
 ) -> torch.Tensor:
     """``count`` sets of ``num_modules`` cells, uniform over ``all_shapes(num_modules)``,
     ``(count, n, 3)`` with the origin first; grown from the enumerated sets of ``base`` cells."""
-    from msrs_torchrl.lattice.shapes import all_shapes, origin_first  # shapes imports this module
-
     n, m = num_modules, min(base, num_modules)
     if n == m:
         shapes = all_shapes(n)
