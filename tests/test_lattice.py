@@ -435,3 +435,14 @@ def test_uniform_goals_above_the_enumerated_sizes_are_valid_and_avoid_the_start(
     assert not lattice.matches_goal(goals, start.expand_as(goals)).any()
     again = lattice.uniform_shape_goals(9, 40, torch.Generator().manual_seed(1), avoid=start)
     assert torch.equal(goals, again)  # seeded
+
+
+@pytest.mark.parametrize("n, base", [(5, 3), (6, 4), (6, 5)])
+def test_proposal_probabilities_of_all_shapes_sum_to_one(n, base):
+    """The rejection sampler's exact proposal probability f(S) / N_m summed over every n-set is 1."""
+    from msrs_torchrl.lattice import uniform
+
+    keys = lattice.cell_keys(lattice.all_shapes(n))  # origin first
+    steps = lattice.cell_keys(lattice.FACES) - lattice.cell_keys(torch.zeros(3, dtype=torch.int64))
+    total = uniform._log_proposal_weight(keys, base, steps).exp().sum()
+    assert float(total) == pytest.approx(len(lattice.all_shapes(base)), rel=1e-9)
