@@ -9,7 +9,7 @@
 * :mod:`.loop` -- :func:`train`, a whole run in-process.
 """
 
-from msrs_torchrl.training.buffers import ROW_KEY, make_her_replay_buffer, tag_rows
+from msrs_torchrl.training.buffers import ROW_KEY, UNSTORED_KEYS, make_her_replay_buffer, tag_rows
 from msrs_torchrl.training.demonstrations import (
     PlannerPolicy,
     behaviour_cloning_loss,
@@ -36,6 +36,7 @@ __all__ = [
     "STRATEGIES",
     "make_her_replay_buffer",
     "tag_rows",
+    "UNSTORED_KEYS",
     "ROW_KEY",
     "PlannerPolicy",
     "collect_demonstrations",

@@ -19,7 +19,7 @@ __all__ = ["make_her_replay_buffer", "tag_rows", "ROW_KEY", "UNSTORED_KEYS"]
 ROW_KEY = "row_id"
 
 
-#: Collector outputs no update reads, left out of the replay buffer: the policy's logits (41% of
+#: Collector outputs no update reads, left out of the replay buffer: the policy's logits (43% of
 #: a stored 4-module transition's bytes, and every sample copies them) and RewardSum's totals.
 UNSTORED_KEYS = ("logits", "episode_reward", ("next", "episode_reward"))
 
