@@ -140,16 +140,15 @@ def _grow(keys: torch.Tensor, face_steps: torch.Tensor, generator) -> torch.Tens
 
 
 @functools.lru_cache(maxsize=16)
-def _removal_states(n: int, removals: int) -> tuple[torch.Tensor, list[list[tuple[int, int]]]]:
+def _removal_states(n: int, removals: int) -> tuple[torch.Tensor, list[list[int]]]:
     """The subsets of cells ``1..n-1`` of at most ``removals`` cells, as a ``(states, n)``
-    membership mask of what is left, and for each state the ``(cell, state with the cell also
-    removed)`` pairs."""
+    membership mask of what is left, and for each state the states with one more cell removed."""
     subsets = [frozenset(c) for r in range(removals + 1) for c in itertools.combinations(range(1, n), r)]
     index = {s: i for i, s in enumerate(subsets)}
     left = torch.ones(len(subsets), n, dtype=torch.bool)
     for i, s in enumerate(subsets):
         left[i, list(s)] = False
-    children = [[(c, index[s | {c}]) for c in range(1, n) if c not in s] if len(s) < removals else [] for s in subsets]
+    children = [[index[s | {c}] for c in range(1, n) if c not in s] if len(s) < removals else [] for s in subsets]
     return left, children
 
 
@@ -185,6 +184,6 @@ def _log_proposal_weight(keys: torch.Tensor, m: int, face_steps: torch.Tensor) -
         if not children[state]:
             log_f[:, state] = torch.where(connected[:, state], 0.0, -math.inf)
             continue
-        terms = torch.stack([log_f[:, child] - perimeter[:, child].double().log() for _, child in children[state]], 1)
+        terms = torch.stack([log_f[:, child] - perimeter[:, child].double().log() for child in children[state]], 1)
         log_f[:, state] = torch.where(connected[:, state], terms.logsumexp(1), -math.inf)
     return log_f[:, 0]

@@ -63,7 +63,7 @@ class LeanDiscreteSACLoss(DiscreteSACLoss):
         out = losses(
             actor, self.qvalue_network.module, head,
             self._stacked(self.qvalue_network_params), self._stacked(self.target_qvalue_network_params),
-            self.log_alpha, self.target_entropy, self.value_estimator.gamma,
+            self._alpha, self.log_alpha, self.target_entropy, self.value_estimator.gamma,
             inputs(tensordict, actor), inputs(next_td, actor), head_inputs(tensordict), head_inputs(next_td),
             inputs(tensordict, self.qvalue_network), inputs(next_td, self.qvalue_network),
             tensordict.get(self.tensor_keys.action), next_td.get(keys.reward), next_td.get(keys.terminated),
@@ -93,25 +93,10 @@ class LeanDiscreteSACLoss(DiscreteSACLoss):
                 dist = self.actor_network.get_dist(tensordict.clone(False))
             return dist.probs, dist.logits
 
-        return self._losses(tensordict, action_value, target_value, actor_step, policy)
-
-    def _losses(self, tensordict, action_value, target_value, actor_step, policy) -> TensorDictBase:
-        action = tensordict.get(self.tensor_keys.action)
-        action = action.expand((action_value.shape[0], *action.shape)).unsqueeze(-1)
-        chosen = action_value.gather(-1, action).squeeze(-1)
-        loss_qvalue = distance_loss(
-            chosen, target_value.expand_as(chosen), loss_function=self.loss_function
-        ).sum(0).mean()
-        out = {"loss_qvalue": loss_qvalue}
-        if actor_step:
-            prob, log_prob = policy()
-            alpha = self._alpha
-            min_q = action_value.detach().amin(0)  # amin: no indices, several times faster than min
-            out["loss_actor"] = (prob * (alpha * log_prob - min_q)).sum(-1).mean()
-            expected_log_prob = (log_prob * prob).sum(-1).detach()
-            out["loss_alpha"] = self._alpha_loss(expected_log_prob).mean()
-            out["alpha"] = alpha
-            out["entropy"] = -expected_log_prob.mean()
+        out = _losses_from_values(
+            action_value, target_value, tensordict.get(self.tensor_keys.action), actor_step, policy,
+            self._alpha, self.log_alpha, self.target_entropy, self.loss_function,
+        )
         return TensorDict(out, batch_size=[])
 
     def _direct_networks(self):
@@ -162,13 +147,11 @@ def _critics(qnet, stacked: dict[str, torch.Tensor], inputs: tuple) -> torch.Ten
 
 
 def _tensor_losses(
-    actor, qnet, head, params, target_params, log_alpha, target_entropy, gamma,
+    actor, qnet, head, params, target_params, alpha, log_alpha, target_entropy, gamma,
     actor_in, next_actor_in, mask_in, next_mask_in, q_in, next_q_in, action, reward, terminated, actor_step: bool,
 ) -> dict[str, torch.Tensor]:
     """The discrete SAC losses on plain tensors: TD(0) target from the target critics and the
-    actor's next-state distribution, the twin critics' l2 loss, and on actor steps the actor
-    and alpha losses from the critics' detached Q-values (``DiscreteSACLoss``'s math)."""
-    alpha = log_alpha.detach().exp()
+    actor's next-state distribution, then :func:`_losses_from_values` (``DiscreteSACLoss``'s math)."""
     with torch.no_grad():
         next_prob, _ = _policy(actor, head, next_actor_in, next_mask_in)
         next_log_prob = torch.log(torch.where(next_prob == 0, 1e-8, next_prob))  # as DiscreteSACLoss
@@ -176,11 +159,25 @@ def _tensor_losses(
         next_value = (next_prob * (next_q.amin(0) - alpha * next_log_prob)).sum(-1, keepdim=True)
         target_value = (reward + gamma * (~terminated).to(next_value.dtype) * next_value).squeeze(-1)
     action_value = _critics(qnet, params, q_in)
+    return _losses_from_values(
+        action_value, target_value, action, actor_step, lambda: _policy(actor, head, actor_in, mask_in),
+        alpha, log_alpha, target_entropy,
+    )
+
+
+def _losses_from_values(
+    action_value, target_value, action, actor_step: bool, policy, alpha, log_alpha, target_entropy,
+    loss_function: str = "l2",
+) -> dict[str, torch.Tensor]:
+    """The twin critics' loss from their Q-values ``(num_qvalue_nets, *batch, num_actions)`` and
+    the target; on actor steps also the actor and alpha losses, ``policy()`` giving the actor's
+    ``(probs, log-probs)`` and the critics' detached Q-values standing in for a second pass."""
     index = action.expand((action_value.shape[0], *action.shape)).unsqueeze(-1)
     chosen = action_value.gather(-1, index).squeeze(-1)
-    out = {"loss_qvalue": (chosen - target_value).pow(2).sum(0).mean()}  # distance_loss "l2"
+    loss_qvalue = distance_loss(chosen, target_value.expand_as(chosen), loss_function=loss_function).sum(0).mean()
+    out = {"loss_qvalue": loss_qvalue}
     if actor_step:
-        prob, log_prob = _policy(actor, head, actor_in, mask_in)
+        prob, log_prob = policy()
         min_q = action_value.detach().amin(0)  # amin: no indices, several times faster than min
         out["loss_actor"] = (prob * (alpha * log_prob - min_q)).sum(-1).mean()
         expected_log_prob = (log_prob * prob).sum(-1).detach()
