@@ -53,11 +53,16 @@ def collect(cfg, batches: int, policy=None):
 
 
 def episode_outcomes(batches):
+    """Reward and success of the first episode of every row. Rows start fresh episodes
+    (``reset_at_each_iter``) and, with ``env.episodes_per_goal=1``, fresh goals, so these are
+    independent draws; later episodes in a row, or a goal kept across batches, are not."""
     rewards, successes = [], []
     for data in batches:
         done = data["next", "done"].squeeze(-1)
-        rewards.append(data["next", "episode_reward"].squeeze(-1)[done])
-        successes.append(data["next", "terminated"].squeeze(-1)[done])
+        first = done.int().argmax(-1)[:, None]  # the last step (truncation) at the latest
+        assert done.gather(-1, first).all()
+        rewards.append(data["next", "episode_reward"].squeeze(-1).gather(-1, first).squeeze(-1))
+        successes.append(data["next", "terminated"].squeeze(-1).gather(-1, first).squeeze(-1))
     return torch.cat(rewards), torch.cat(successes)
 
 
@@ -65,10 +70,14 @@ def episode_outcomes(batches):
 
 
 def test_two_workers_give_rows_like_one_worker_and_the_same_distribution():
-    one = compose_config("config", [*SMALL, "seed=1"])
-    two = compose_config("config", [*SMALL, "seed=2", "collector.workers=2"])
+    independent = [*SMALL, "env.episodes_per_goal=1"]  # see episode_outcomes
+    one = compose_config("config", [*independent, "seed=1"])
+    two = compose_config("config", [*independent, "seed=2", "collector.workers=2"])
     validate_config(two)
     a, b = collect(one, 6), collect(two, 6)
+    again = collect(two, 2)  # the workers seed their own torch RNG: one seed, one dataset
+    for x, y in zip(b, again):
+        assert torch.equal(x["action"], y["action"]) and torch.equal(x["desired_goal"], y["desired_goal"])
     T = one.env.max_steps
     for data in b:
         assert data.shape == (64, T)

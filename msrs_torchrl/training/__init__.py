@@ -24,6 +24,7 @@ from msrs_torchrl.training.factories import (
     make_loss,
     make_models,
     make_optimizers,
+    make_worker_env,
     shutdown_collector,
     worker_seed,
 )
@@ -42,6 +43,7 @@ __all__ = [
     "collect_demonstrations",
     "behaviour_cloning_loss",
     "make_env",
+    "make_worker_env",
     "make_models",
     "make_loss",
     "make_buffer",

@@ -28,6 +28,7 @@ from msrs_torchrl.training.sac_loss import LeanDiscreteSACLoss
 
 __all__ = [
     "make_env",
+    "make_worker_env",
     "make_models",
     "make_loss",
     "make_buffer",
@@ -62,6 +63,14 @@ def make_env(cfg: DictConfig, num_envs: int, seed: int, device: str = "cpu") -> 
     transforms = [ActionMask()] if cfg.mask.enabled else []
     transforms.append(RewardSum())
     return TransformedEnv(base, Compose(*transforms))
+
+
+def make_worker_env(cfg: DictConfig, num_envs: int, seed: int, device: str = "cpu") -> TransformedEnv:
+    """:func:`make_env` for a collector worker process, which also seeds that process's torch
+    RNG: the policy samples its actions there, and a fresh process starts from a random seed,
+    so without this two runs of one seed would collect different data."""
+    torch.manual_seed(seed)
+    return make_env(cfg, num_envs, seed, device)
 
 
 def make_models(cfg: DictConfig, action_spec, device: str = "cpu"):
@@ -214,7 +223,7 @@ def make_collector(
         # Each worker steps a whole epoch's environments; every batch it sends is one epoch,
         # collected while the main process runs the previous epoch's updates.
         factories = [
-            functools.partial(make_env, cfg, cfg.collector.episodes_per_epoch, worker_seed(cfg.seed, i, done_epochs), device)
+            functools.partial(make_worker_env, cfg, cfg.collector.episodes_per_epoch, worker_seed(cfg.seed, i, done_epochs), device)
             for i in range(workers)
         ]
         return MultiAsyncCollector(factories, policy, num_threads=max(1, torch.get_num_threads()), num_sub_threads=1, **common)
@@ -222,7 +231,7 @@ def make_collector(
         return Collector(env, policy, **common)
     per_worker = cfg.collector.episodes_per_epoch // workers
     factories = [
-        functools.partial(make_env, cfg, per_worker, worker_seed(cfg.seed, i, done_epochs), device)
+        functools.partial(make_worker_env, cfg, per_worker, worker_seed(cfg.seed, i, done_epochs), device)
         for i in range(workers)
     ]
     return MultiSyncCollector(
