@@ -23,6 +23,7 @@ from msrs_torchrl.training import (
     make_models,
     tag_rows,
 )
+from msrs_torchrl.training.sac_loss import _split_head
 
 torch.set_num_threads(1)
 
@@ -122,10 +123,12 @@ def test_masked_categorical_probabilities_floors_and_modes():
 
 
 def test_direct_path_is_taken_and_equals_torchrls_path(setup):
-    """The networks called on plain tensors (the training path) give TorchRL's helpers' losses
-    and gradients, on a batch holding both terminated and truncated transitions."""
+    """The networks called on plain tensors (the training path, the critics' output layer on
+    the taken action's row only) give TorchRL's helpers' losses and gradients (every action
+    value), on a batch holding both terminated and truncated transitions."""
     lean, _, batch = setup
     assert lean._direct_networks() is not None  # a make_actor actor: the direct path
+    assert _split_head(lean.qvalue_network.module) is not None  # the MLP critics: the taken action's row
     terminated, done = batch["next", "terminated"], batch["next", "done"]
     assert terminated.any() and (done & ~terminated).any()
     ours = lean(batch.clone(), actor_step=True)

@@ -16,7 +16,10 @@ its math, and changes what is computed and how:
   around every call (``benchmarks/update_speed.py`` times both paths). This needs the actor to
   be a logits module followed by its distribution (a :func:`~msrs_torchrl.networks.make_actor`
   actor, masked or not) and the value estimator TorchRL's default TD(0); anything else takes
-  TorchRL's own path, same losses.
+  TorchRL's own path, same losses;
+* the critic loss reads one Q-value per transition, so the MLP critics' output layer is
+  applied to the taken action's row of its weights only (all action values are computed,
+  without gradients, on actor steps, where the actor loss reads them).
 
 ``compile_losses()`` (``compile=true``) compiles the direct path's tensor function with
 ``torch.compile``: the losses and their backward as fused kernels (same math; compiled kernels
@@ -35,6 +38,7 @@ from torchrl.objectives.utils import distance_loss
 from torchrl.objectives.value import TD0Estimator
 
 from msrs_torchrl.networks.distributions import LOG_PROB_FLOOR, MaskedCategorical
+from msrs_torchrl.networks.mlp import GoalConditionedMLP, goal_features
 
 __all__ = ["LeanDiscreteSACLoss"]
 
@@ -94,8 +98,8 @@ class LeanDiscreteSACLoss(DiscreteSACLoss):
             return dist.probs, dist.logits
 
         out = _losses_from_values(
-            action_value, target_value, tensordict.get(self.tensor_keys.action), actor_step, policy,
-            self._alpha, self.log_alpha, self.target_entropy, self.loss_function,
+            _chosen(action_value, tensordict.get(self.tensor_keys.action)), target_value, actor_step, policy,
+            lambda: action_value.detach().amin(0), self._alpha, self.log_alpha, self.target_entropy, self.loss_function,
         )
         return TensorDict(out, batch_size=[])
 
@@ -146,6 +150,51 @@ def _critics(qnet, stacked: dict[str, torch.Tensor], inputs: tuple) -> torch.Ten
     ])
 
 
+def _chosen(action_value: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """``(num_qvalue_nets, *batch)``: each critic's value of the taken action."""
+    index = action.expand((action_value.shape[0], *action.shape)).unsqueeze(-1)
+    return action_value.gather(-1, index).squeeze(-1)
+
+
+def _split_head(qnet) -> str | None:
+    """The parameter prefix of the output layer when ``qnet`` is a :class:`GoalConditionedMLP`
+    (a body, then one ``Linear`` to the action values), else None."""
+    if isinstance(qnet, GoalConditionedMLP) and isinstance(qnet.net[-1], torch.nn.Linear):
+        return f"net.{len(qnet.net) - 1}."
+    return None
+
+
+def _critic_values(qnet, stacked: dict[str, torch.Tensor], inputs: tuple, action: torch.Tensor, actor_step: bool):
+    """``(chosen, min_q)``: every critic's value of the taken action ``(num_qvalue_nets, *batch)``
+    (with gradients) and, on actor steps, the detached minimum over the critics of all action
+    values ``(*batch, num_actions)`` (else None).
+
+    For the MLP the output layer is applied to the taken action's row of its weights only (a
+    gather instead of a ``hidden x num_actions`` product): the critic loss reads one value per
+    transition, so the critic steps skip that product forward and backward, and the actor
+    steps its backward (a quarter to a third of the critics' matrix work). Same math: the
+    gradients of the output layer only differ in summation order."""
+    prefix = _split_head(qnet)
+    if prefix is None:
+        action_value = _critics(qnet, stacked, inputs)
+        return _chosen(action_value, action), action_value.detach().amin(0) if actor_step else None
+    features = goal_features(*inputs, qnet.inputs)
+    body = qnet.net[:-1]
+    num = next(iter(stacked.values())).shape[0]
+    taken = action.reshape(-1)
+    chosen, full = [], []
+    for i in range(num):
+        params = {name.removeprefix("net."): p[i] for name, p in stacked.items() if not name.startswith(prefix)}
+        hidden = torch.func.functional_call(body, params, (features,))
+        weight, bias = stacked[prefix + "weight"][i], stacked[prefix + "bias"][i]
+        row = weight.index_select(0, taken).reshape(*action.shape, -1)  # the taken action's weights
+        chosen.append((hidden * row).sum(-1) + bias.index_select(0, taken).reshape(action.shape))
+        if actor_step:
+            with torch.no_grad():
+                full.append(torch.nn.functional.linear(hidden, weight, bias))
+    return torch.stack(chosen), torch.stack(full).amin(0) if actor_step else None
+
+
 def _tensor_losses(
     actor, qnet, head, params, target_params, alpha, log_alpha, target_entropy, gamma,
     actor_in, next_actor_in, mask_in, next_mask_in, q_in, next_q_in, action, reward, terminated, actor_step: bool,
@@ -158,28 +207,26 @@ def _tensor_losses(
         next_q = _critics(qnet, target_params, next_q_in)
         next_value = (next_prob * (next_q.amin(0) - alpha * next_log_prob)).sum(-1, keepdim=True)
         target_value = (reward + gamma * (~terminated).to(next_value.dtype) * next_value).squeeze(-1)
-    action_value = _critics(qnet, params, q_in)
+    chosen, min_q = _critic_values(qnet, params, q_in, action, actor_step)
     return _losses_from_values(
-        action_value, target_value, action, actor_step, lambda: _policy(actor, head, actor_in, mask_in),
+        chosen, target_value, actor_step, lambda: _policy(actor, head, actor_in, mask_in), lambda: min_q,
         alpha, log_alpha, target_entropy,
     )
 
 
 def _losses_from_values(
-    action_value, target_value, action, actor_step: bool, policy, alpha, log_alpha, target_entropy,
+    chosen, target_value, actor_step: bool, policy, min_q, alpha, log_alpha, target_entropy,
     loss_function: str = "l2",
 ) -> dict[str, torch.Tensor]:
-    """The twin critics' loss from their Q-values ``(num_qvalue_nets, *batch, num_actions)`` and
-    the target; on actor steps also the actor and alpha losses, ``policy()`` giving the actor's
-    ``(probs, log-probs)`` and the critics' detached Q-values standing in for a second pass."""
-    index = action.expand((action_value.shape[0], *action.shape)).unsqueeze(-1)
-    chosen = action_value.gather(-1, index).squeeze(-1)
+    """The twin critics' loss from their values of the taken actions ``(num_qvalue_nets,
+    *batch)`` and the target; on actor steps also the actor and alpha losses, ``policy()``
+    giving the actor's ``(probs, log-probs)`` and ``min_q()`` the critics' detached minimum
+    Q-values, standing in for a second pass of the critics."""
     loss_qvalue = distance_loss(chosen, target_value.expand_as(chosen), loss_function=loss_function).sum(0).mean()
     out = {"loss_qvalue": loss_qvalue}
     if actor_step:
         prob, log_prob = policy()
-        min_q = action_value.detach().amin(0)  # amin: no indices, several times faster than min
-        out["loss_actor"] = (prob * (alpha * log_prob - min_q)).sum(-1).mean()
+        out["loss_actor"] = (prob * (alpha * log_prob - min_q())).sum(-1).mean()
         expected_log_prob = (log_prob * prob).sum(-1).detach()
         out["loss_alpha"] = (-log_alpha * (expected_log_prob + target_entropy)).mean()
         out["alpha"] = alpha
