@@ -19,9 +19,9 @@ the previous and today's calls interleaved:
   distribution and loss, Adam per tensor) against today's ``SACUpdate`` (lean loss, fused Adam),
   and today's against the same with ``compile=true`` (the loss compiled, after its warm-up, which
   is printed), with ``optim.bf16=true`` and with 2 torch threads (run it on an idle machine);
-- ``critics: every action vs taken action``: today's step with the critics' output layer over
-  every action (what the loss does for a network it cannot split) against the taken action's
-  row of its weights only (the MLP's path);
+- ``every action vs taken``: the loss and its backward, on a critic step and on an actor step,
+  with the critics' output layer over every action (what the loss does for a network it
+  cannot split) against the taken action's row of its weights only (the MLP's path);
 - ``TorchRL helpers vs direct``: the loss and its backward through TorchRL's tensordict helpers
   (``LeanDiscreteSACLoss._torchrl_forward``: same math) against the networks called on the
   batch's tensors (today's ``forward``), actor and critic steps alternating;
@@ -203,14 +203,21 @@ def bench_preset(n: int, repeats: int) -> None:
         total.backward()
         step[0] += 1
 
-    def full_head_step(step=[0]):  # noqa: B006  (the critics' output layer over every action)
-        split = sac_loss._split_head
-        sac_loss._split_head = lambda qnet: None  # what the loss does for a network it cannot split
-        try:
-            update(buffer.sample(), step[0])
-        finally:
-            sac_loss._split_head = split
-        step[0] += 1
+    def head_step(actor_step: bool, every_action: bool):
+        """Loss and backward of one kind of step, the critics' output layer over every action
+        (what the loss does for a network it cannot split) or on the taken action's row."""
+        def run():
+            split = sac_loss._split_head
+            if every_action:
+                sac_loss._split_head = lambda qnet: None
+            try:
+                out = lean(batch, actor_step=actor_step)
+                total = out["loss_qvalue"] + (out["loss_actor"] + out["loss_alpha"] if actor_step else 0)
+                lean.zero_grad(set_to_none=True)
+                total.backward()
+            finally:
+                sac_loss._split_head = split
+        return run
 
     def two_threads_step(step=[0]):  # noqa: B006  (today's step with torch's 2 threads)
         threads = torch.get_num_threads()
@@ -232,10 +239,11 @@ def bench_preset(n: int, repeats: int) -> None:
         ("gradient step (sample + update)", old_step, new_step, mean),
         ("  today vs today with compile=true", new_step, compiled_step, mean),
         ("  today vs today with optim.bf16=true", new_step, bf16_step, mean),
-        ("  critics: every action vs taken action", full_head_step, new_step, mean),
         ("  today, 1 thread vs 2 threads", new_step, two_threads_step, mean),
         ("loss + backward, TorchRL helpers vs direct", lambda: loss_step(lean._torchrl_forward),
          lambda: loss_step(lambda td, actor_step: lean(td, actor_step=actor_step)), mean),
+        ("  critic step, every action vs taken", head_step(False, True), head_step(False, False), median),
+        ("  actor step, every action vs taken", head_step(True, True), head_step(True, False), median),
         # two steps' products per call: halved below
         ("  today vs its matrix products alone", lambda: (new_step(), new_step()), products_only, mean),
     ]
