@@ -4,9 +4,9 @@
 
 Collects one epoch with an untrained policy, then writes it again and again (each copy
 tagged as a new epoch, as training's ``tag_rows`` does) until the buffer holds what the
-preset ever stores (``buffer.size`` or all the preset's frames, whichever is less), timing ``buffer.sample()`` on the way: the median of 50 samples
-and the first sample after an ``extend`` (when ``SliceSampler`` rebuilds its cached
-trajectory bounds). Short benchmark runs (``train_speed.py``) see a nearly empty buffer; a
+preset ever stores (``buffer.size`` or all the preset's frames, whichever is less), timing
+``buffer.sample()`` on the way: the median of 50 samples and the first sample after an
+``extend`` (when ``SliceSampler`` rebuilds its cached trajectory bounds). Short benchmark runs (``train_speed.py``) see a nearly empty buffer; a
 full preset spends most of its epochs with a full one.
 """
 
@@ -47,8 +47,8 @@ def main() -> None:
     stored = min(cfg.buffer.size, cfg.epochs * data.numel())  # the most the preset's buffer holds
     epochs = -(-stored // data.numel())
     timed = {round(epochs * k / max(args.points - 1, 1)) for k in range(args.points)} | {1}
-    print(f"{args.modules} modules, buffer of {cfg.buffer.size:,} transitions ({stored:,} stored at most), batch {cfg.buffer.batch_size}, "
-          f"{torch.get_num_threads()} thread(s)")
+    print(f"{args.modules} modules, buffer of {cfg.buffer.size:,} transitions ({stored:,} stored at most), "
+          f"batch {cfg.buffer.batch_size}, {torch.get_num_threads()} thread(s)")
     print(f"{'stored':>10} {'first sample after extend (ms)':>31} {'sample (ms, median of 50)':>26}")
     for epoch in range(1, epochs + 1):
         buffer.extend(tag_rows(data, epoch).reshape(-1))

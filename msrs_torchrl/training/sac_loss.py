@@ -99,7 +99,7 @@ class LeanDiscreteSACLoss(DiscreteSACLoss):
 
         out = _losses_from_values(
             _chosen(action_value, tensordict.get(self.tensor_keys.action)), target_value, actor_step, policy,
-            lambda: action_value.detach().amin(0), self._alpha, self.log_alpha, self.target_entropy, self.loss_function,
+            _min_q(action_value) if actor_step else None, self._alpha, self.log_alpha, self.target_entropy, self.loss_function,
         )
         return TensorDict(out, batch_size=[])
 
@@ -156,6 +156,12 @@ def _chosen(action_value: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
     return action_value.gather(-1, index).squeeze(-1)
 
 
+def _min_q(action_value: torch.Tensor) -> torch.Tensor:
+    """The critics' detached minimum Q-values ``(*batch, num_actions)`` (``amin``: no indices,
+    several times faster than ``min``)."""
+    return action_value.detach().amin(0)
+
+
 def _split_head(qnet) -> str | None:
     """The parameter prefix of the output layer when ``qnet`` is a :class:`GoalConditionedMLP`
     (a body, then one ``Linear`` to the action values), else None."""
@@ -177,7 +183,7 @@ def _critic_values(qnet, stacked: dict[str, torch.Tensor], inputs: tuple, action
     prefix = _split_head(qnet)
     if prefix is None:
         action_value = _critics(qnet, stacked, inputs)
-        return _chosen(action_value, action), action_value.detach().amin(0) if actor_step else None
+        return _chosen(action_value, action), _min_q(action_value) if actor_step else None
     features = goal_features(*inputs, qnet.inputs)
     body = qnet.net[:-1]
     num = next(iter(stacked.values())).shape[0]
@@ -192,7 +198,7 @@ def _critic_values(qnet, stacked: dict[str, torch.Tensor], inputs: tuple, action
         if actor_step:
             with torch.no_grad():
                 full.append(torch.nn.functional.linear(hidden, weight, bias))
-    return torch.stack(chosen), torch.stack(full).amin(0) if actor_step else None
+    return torch.stack(chosen), _min_q(torch.stack(full)) if actor_step else None
 
 
 def _tensor_losses(
@@ -209,7 +215,7 @@ def _tensor_losses(
         target_value = (reward + gamma * (~terminated).to(next_value.dtype) * next_value).squeeze(-1)
     chosen, min_q = _critic_values(qnet, params, q_in, action, actor_step)
     return _losses_from_values(
-        chosen, target_value, actor_step, lambda: _policy(actor, head, actor_in, mask_in), lambda: min_q,
+        chosen, target_value, actor_step, lambda: _policy(actor, head, actor_in, mask_in), min_q,
         alpha, log_alpha, target_entropy,
     )
 
@@ -220,13 +226,13 @@ def _losses_from_values(
 ) -> dict[str, torch.Tensor]:
     """The twin critics' loss from their values of the taken actions ``(num_qvalue_nets,
     *batch)`` and the target; on actor steps also the actor and alpha losses, ``policy()``
-    giving the actor's ``(probs, log-probs)`` and ``min_q()`` the critics' detached minimum
-    Q-values, standing in for a second pass of the critics."""
+    giving the actor's ``(probs, log-probs)`` and ``min_q`` (:func:`_min_q`, None on critic
+    steps) standing in for a second pass of the critics."""
     loss_qvalue = distance_loss(chosen, target_value.expand_as(chosen), loss_function=loss_function).sum(0).mean()
     out = {"loss_qvalue": loss_qvalue}
     if actor_step:
         prob, log_prob = policy()
-        out["loss_actor"] = (prob * (alpha * log_prob - min_q())).sum(-1).mean()
+        out["loss_actor"] = (prob * (alpha * log_prob - min_q)).sum(-1).mean()
         expected_log_prob = (log_prob * prob).sum(-1).detach()
         out["loss_alpha"] = (-log_alpha * (expected_log_prob + target_entropy)).mean()
         out["alpha"] = alpha
