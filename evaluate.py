@@ -46,6 +46,10 @@ def main(cfg: DictConfig) -> dict:
 
 
 if __name__ == "__main__":
+    from msrs_torchrl.config.cli import check_overrides
+
+    typed = sys.argv[1:]
     sys.argv = module_overrides(sys.argv, key="num_modules")
     exit_on_error(lambda: check_launcher(sys.argv[1:]))
+    exit_on_error(lambda: check_overrides("evaluate", typed))  # bad input: one line, before Hydra starts
     main()

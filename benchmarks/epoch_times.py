@@ -27,6 +27,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("runs", nargs="+", type=Path, help="train.py run directories")
     args = parser.parse_args()
+    for run in args.runs:  # checked before the table starts: bad input is one line
+        if not (run / "results.json").is_file():
+            parser.exit(2, f"error: {run}: no results.json (not a finished train.py run directory)\n")
     print(f"{'run':<28} {'epochs':>6} {'phases (s)':>10} {'wall (s)':>9} {'outside (s)':>11} "
           f"{'median s/epoch':>14} {'epochs 2-10':>11} {'first (s)':>9} {'mean s/epoch':>12}")
     for run in args.runs:

@@ -26,6 +26,7 @@ from timing import time_ms
 
 from msrs_torchrl.checkpoint import Counters
 from msrs_torchrl.config import compose_config
+from msrs_torchrl.config.cli import module_preset
 from msrs_torchrl.training import (
     HindsightRelabel,
     SACUpdate,
@@ -41,7 +42,7 @@ from msrs_torchrl.training import (
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--modules", type=int, default=6, help="a preset of conf/modules/")
+    parser.add_argument("--modules", type=module_preset, default=6, help="a preset of conf/modules/")
     parser.add_argument("--batch", type=int, default=0, help="transitions per sample / gradient step (0: the preset's)")
     parser.add_argument("--envs", type=int, default=64)
     parser.add_argument("--collector-batches", type=int, default=4, help="collector batches stored")

@@ -20,6 +20,7 @@ import torch
 from timing import preset_update, update_steps
 
 from msrs_torchrl.allocator import keep_freed_memory
+from msrs_torchrl.config.cli import module_preset
 
 
 def measure(overrides: list[str], repeats: int) -> tuple[float, float]:
@@ -34,7 +35,7 @@ def measure(overrides: list[str], repeats: int) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--modules", type=int, default=6)
+    parser.add_argument("--modules", type=module_preset, default=6, help="a preset of conf/modules/")
     parser.add_argument("--widths", type=int, nargs="+", default=[32, 64, 128], help="factorised network widths")
     parser.add_argument("--layers", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=20)

@@ -33,6 +33,7 @@ from pathlib import Path
 import torch
 
 from msrs_torchrl.config import compose_config
+from msrs_torchrl.config.cli import module_preset
 from msrs_torchrl.training.factories import (
     as_rows,
     make_collector,
@@ -86,7 +87,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--only", choices=("collection", "sweep", "overlap"))
     parser.add_argument("--overlap-epochs", type=int, default=20)
-    parser.add_argument("--modules", type=int, default=6)
+    parser.add_argument("--modules", type=module_preset, default=6, help="a preset of conf/modules/")
     parser.add_argument("--batches", type=int, default=6)
     parser.add_argument("--sweep-epochs", type=int, default=30)
     args = parser.parse_args()

@@ -19,6 +19,7 @@ import torch
 from timing import time_ms
 
 from msrs_torchrl.config import compose_config
+from msrs_torchrl.config.cli import module_preset
 from msrs_torchrl.training import (
     make_buffer,
     make_collector,
@@ -31,7 +32,7 @@ from msrs_torchrl.training import (
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--modules", type=int, default=6)
+    parser.add_argument("--modules", type=module_preset, default=6, help="a preset of conf/modules/")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--points", type=int, default=5, help="fill levels timed")
     args = parser.parse_args()

@@ -35,44 +35,26 @@ def time_pair_ms(first, second, repeats: int, reduce=statistics.median, warmup: 
 
 def preset_update(overrides, measure, epochs: int = 2):
     """The preset's environment, policy, replay buffer and ``SACUpdate``, built as ``train(cfg)``
-    builds them (untrained networks), after ``epochs`` collection epochs into the buffer.
+    builds them (``build_training``; untrained networks), after ``epochs`` collection epochs
+    into the buffer.
 
     ``measure()`` returns a tuple of counters (a clock, page faults); returns ``(update,
     buffer, deltas)`` with the counters' change over each collected epoch (the last is warm).
     """
-    import torch
-
-    from msrs_torchrl.checkpoint import Counters
     from msrs_torchrl.config import compose_config
-    from msrs_torchrl.training import (
-        SACUpdate,
-        make_buffer,
-        make_collector,
-        make_env,
-        make_loss,
-        make_models,
-        make_optimizers,
-        tag_rows,
-    )
+    from msrs_torchrl.training import build_training, make_collector, tag_rows
 
-    torch.manual_seed(0)
-    cfg = compose_config("config", list(overrides))
-    envs = cfg.collector.episodes_per_epoch
-    env = make_env(cfg, envs, seed=0)
-    policy, loss_actor, qvalue = make_models(cfg, env.action_spec)
-    buffer = make_buffer(cfg, env.base_env.reward_function(), epochs * envs * cfg.env.max_steps, seed=0)
-    collector = make_collector(cfg, env, policy, epochs=epochs)
+    cfg = compose_config("config", [*overrides, "seed=0"])
+    parts = build_training(cfg, capacity=epochs * cfg.collector.episodes_per_epoch * cfg.env.max_steps)
+    collector = make_collector(cfg, parts.env, parts.policy, epochs=epochs)
     deltas, before = [], measure()
     for epoch, data in enumerate(collector):
-        buffer.extend(tag_rows(data, epoch).reshape(-1))
+        parts.buffer.extend(tag_rows(data, epoch).reshape(-1))
         after = measure()
         deltas.append(tuple(a - b for a, b in zip(after, before)))
         before = measure()
     collector.shutdown()
-    loss, target = make_loss(cfg, loss_actor, qvalue, env.base_env.num_actions)
-    update = SACUpdate(loss, make_optimizers(cfg, loss), target, Counters(),
-                       cfg.loss.actor_update_every, cfg.loss.target_update_every)
-    return update, buffer, deltas
+    return parts.update, parts.buffer, deltas
 
 
 def update_steps(update, buffer, repeats: int, measure, warmup: int = 4) -> list[tuple]:

@@ -22,6 +22,7 @@ import tempfile
 from pathlib import Path
 
 from msrs_torchrl.config import compose_config
+from msrs_torchrl.config.cli import module_preset
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -33,7 +34,7 @@ def read(run_dir: Path, name: str) -> list[float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--modules", nargs="+", default=["4", "6"])
+    parser.add_argument("--modules", nargs="+", type=module_preset, default=[4, 6], help="presets of conf/modules/")
     parser.add_argument("--epochs", type=int, default=20)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--variants", nargs="+", default=[""], help='extra overrides per run, e.g. "" compile=true')

@@ -3,7 +3,7 @@
     python benchmarks/update_speed.py --threads 1            # presets 4 and 6, 50 repeats
     python benchmarks/update_speed.py --modules 6 --repeats 20
 
-For each preset it loads the trained actor of ``pretrained/modules{n}.pt`` (a trained policy's
+For each preset it loads the trained actor of ``pretrained/mlp{n}_paper.pt`` (a trained policy's
 peaked log-probabilities are what takes torch's slow ``exp`` path), fills the preset's replay
 buffer from a collector with it, and times as medians over ``--repeats`` (the gradient step: the mean),
 the previous and today's calls interleaved:
@@ -122,7 +122,7 @@ def bench_preset(n: int, repeats: int) -> None:
     envs = cfg.collector.episodes_per_epoch
     env = make_env(cfg, envs, seed=0)
     policy, loss_actor, qvalue = make_models(cfg, env.action_spec)
-    actor_network(policy).load_state_dict(load_checkpoint(ROOT / "pretrained" / f"modules{n}.pt")["actor"])
+    actor_network(policy).load_state_dict(load_checkpoint(ROOT / "pretrained" / f"mlp{n}_paper.pt")["actor"])
     buffer = make_buffer(cfg, env.base_env.reward_function(), 2 * envs * cfg.env.max_steps, seed=0)
     collector = make_collector(cfg, env, policy, epochs=2)
     for epoch, data in enumerate(collector):

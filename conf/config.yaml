@@ -5,8 +5,9 @@
 # what differs from these values, so editing a value here changes every preset that keeps it.
 defaults:
   - train_schema          # the structured schema (registered by msrs_torchrl.config)
-  - _self_                # the values below, then the preset on top of them
-  - modules: "4"          # preset: 4 and 6 (the paper), 8 (ours), 3 (small, for tests)
+  - _self_                # the values below, then the reward and the preset on top of them
+  - reward: paper         # conf/reward/: paper (the spec's shaped reward) or sparse (no shaping)
+  - modules: "4"          # preset: 4 and 6 (the paper), 8, 10, 14 (ours), 3 (small, for tests)
 
 seed: 0                   # seeds torch, the environments' generator and the replay buffer
 device: cpu               # cpu, cuda or cuda:i; nothing requires a GPU
@@ -23,9 +24,7 @@ env:
   goal_sampler: growth    # growth: the paper's random growth; uniform: uniform over all shapes; mixed: either, 1/2 each
   start: line             # line: the paper's straight line along y; random: random configurations; mixed: either, 1/2 each
   episodes_per_goal: 10   # a new goal every this many episodes per environment (10 / 15)
-  distance_scale: 40.0    # shaped reward = (D(s,g) - D(s',g)) / distance_scale
-  success_reward: 10.0    # reward for reaching the goal
-  noop_reward: -1.0       # reward of the no-op (and of an ignored invalid action without the mask)
+  # distance_scale, success_reward, noop_reward: the reward's constants, from the reward group
 
 collector:
   episodes_per_epoch: 200 # "batch number": parallel environments; frames per epoch = this x max_steps
@@ -50,6 +49,7 @@ loss:
   init_log_alpha: -2.0    # initial log of the entropy temperature (-2.0 / -1.0)
   actor_update_every: 2   # actor and alpha are updated every this many gradient steps
   target_update_every: 3  # target networks soft-updated every this many actor updates (3 / 5)
+  actor_warmup_steps: 0   # critics only for the first this many gradient steps (for network.init_from a policy file: critics start from nothing)
 
 optim:
   actor_lr: 9.0e-4        # Adam learning rate of the actor
@@ -79,8 +79,9 @@ logger:
   progress: true          # progress bar with the success rate
 
 checkpoint:
-  every: 50               # epochs between checkpoints (one is always written at the end)
-  save_buffer: false      # also save the replay buffer (large) so a resume keeps it
+  every: 50               # epochs between checkpoints (one is always written at the end, and on Ctrl-C / SIGTERM)
+  every_min: 5            # also after the first epoch that ends this many minutes after the last checkpoint (0: by epochs only)
+  save_buffer: false      # also save the replay buffer (large) so a resume keeps it (and continues exactly)
 
 demos:                    # demonstrations from the exact planner (off by default: the paper has none)
   rows: 0                 # planner-played environments of max_steps steps, kept in their own buffer

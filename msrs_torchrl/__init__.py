@@ -14,6 +14,7 @@ The package, by folder (each part usable on its own from other TorchRL projects)
 * :mod:`msrs_torchrl.evaluation` -- rollouts, the paper's test protocol, the report;
 * :mod:`msrs_torchrl.figures` -- training curves, reconfigurations in 3D, evaluation summaries;
 * :mod:`msrs_torchrl.checkpoint` -- the checkpoint format and :func:`load_policy`;
+* :mod:`msrs_torchrl.pretrained` -- the shipped models' registry and :func:`load_pretrained`;
 * :mod:`msrs_torchrl.config` -- the typed Hydra schemas, their checks and the CLI plumbing.
 """
 
@@ -34,6 +35,7 @@ from msrs_torchrl.planning import (
     shortest_path,
     shortest_path_lengths,
 )
+from msrs_torchrl.pretrained import load_pretrained
 from msrs_torchrl.training import (
     HindsightRelabel,
     PlannerPolicy,
@@ -52,6 +54,7 @@ __all__ = [
     "BitFlippingEnv",
     "train",
     "load_policy",
+    "load_pretrained",
     "CheckpointError",
     "run_episodes",
     "EpisodeResults",

@@ -4,11 +4,19 @@ Two kinds share the format (``format == CHECKPOINT_FORMAT``, a ``config`` and th
 weights): a *policy file* (``policy.pt``: what :func:`load_policy` needs) and a *training
 checkpoint* (``checkpoints/last.pt``: also the loss, the optimisers, the counters and the
 random states, so :func:`restore_training_state` continues a run where it stopped).
+
+A run's directory keeps two training checkpoints, ``checkpoints/last.pt`` and the one before it,
+``checkpoints/previous.pt`` (rotated when a new one is written), so that a resume still has a
+good checkpoint when the newest is unreadable (:func:`find_resume_checkpoint`).
 """
 
 from __future__ import annotations
 
+import copy
+import errno
 import os
+import shutil
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -17,7 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictModuleBase
 
 from msrs_torchrl import lattice
-from msrs_torchrl.networks import actor_network, build_network, make_actor
+from msrs_torchrl.networks import actor_network, build_network, make_actor, serves_any_module_count
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -27,13 +35,21 @@ __all__ = [
     "policy_state",
     "save_checkpoint",
     "load_checkpoint",
+    "find_resume_checkpoint",
     "restore_training_state",
+    "restore_random_state",
+    "save_buffer",
+    "prune_buffers",
+    "buffer_dir_of",
     "initialise_from",
     "load_policy",
     "policy_from_state",
 ]
 
 CHECKPOINT_FORMAT = "msrs-torchrl/checkpoint-v1"
+
+#: The checkpoint before ``last.pt`` in a run's ``checkpoints/`` (kept by :func:`save_checkpoint`).
+PREVIOUS_NAME = "previous.pt"
 
 
 class CheckpointError(ValueError):
@@ -51,19 +67,42 @@ class Counters:
     wall_time: float = 0.0
 
 
-def atomic_save(obj, path: Path) -> None:
-    """Write ``obj`` next to ``path`` and rename it into place: no torn file on a crash."""
+def _write_file(obj, path: Path) -> None:
+    """``torch.save`` to ``path`` and flush it to the disk (the one place bytes are written)."""
+    torch.save(obj, path)
+    with open(path, "rb") as handle:
+        os.fsync(handle.fileno())
+
+
+def atomic_save(obj, path: Path, previous: Path | None = None) -> None:
+    """Write ``obj`` next to ``path`` and rename it into place: no torn file on a crash, and
+    ``path`` untouched when the write fails (a full disk). ``previous``: the file ``path``
+    held is kept there (hard-linked, so some good file always has each name)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        torch.save(obj, tmp)
-        with open(tmp, "rb") as handle:
-            os.fsync(handle.fileno())
+        _write_file(obj, tmp)
+        if previous is not None and path.exists():
+            _keep_as(path, Path(previous))
         os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def _keep_as(path: Path, previous: Path) -> None:
+    """``previous`` becomes the file at ``path`` (which stays), atomically."""
+    link = previous.with_name(f".{previous.name}.{os.getpid()}.link")
+    try:
+        if link.exists():
+            link.unlink()
+        os.link(path, link)
+        os.replace(link, previous)
+    except OSError:  # no hard links here (some network or FAT file systems): move it instead
+        if link.exists():
+            link.unlink()
+        os.replace(path, previous)
 
 
 def policy_state(cfg: DictConfig, network: torch.nn.Module) -> dict:
@@ -75,18 +114,58 @@ def policy_state(cfg: DictConfig, network: torch.nn.Module) -> dict:
     }
 
 
+def env_state(env) -> dict:
+    """What an ``MSRSEnv`` carries from one collector batch to the next besides its generator:
+    each environment's goal and how many episodes it has played on it (episodes restart at
+    every batch; goals last ``episodes_per_goal`` episodes)."""
+    return {key: getattr(env, f"_{key}").clone() for key in ("goals", "episodes_on_goal") if hasattr(env, f"_{key}")}
+
+
+def buffer_rng_state(buffer) -> dict:
+    """A replay buffer's sampling generator and its transforms' state (the HER relabelling
+    generator): small, saved in every checkpoint (the buffer's content only with
+    ``checkpoint.save_buffer``)."""
+    rng = getattr(buffer, "_rng", None)
+    return {"sampler": None if rng is None else rng.get_state(), "transform": buffer._transform.state_dict(),
+            "capacity": buffer.storage.max_size}
+
+
 def save_checkpoint(path: Path, cfg: DictConfig, network: torch.nn.Module, loss, optimizers: dict,
-                    counters: Counters, env) -> None:
+                    counters: Counters, env, collector=None, buffers: dict | None = None,
+                    buffer_dir: str | None = None) -> None:
     """A training checkpoint: the policy file plus the loss (critics, targets, alpha), the
-    optimisers, the counters and the random states of torch and of ``env``."""
+    optimisers, the counters, the random states of torch, of ``env`` (and its goals), of the
+    replay ``buffers`` (their sampling and relabelling generators) and the ``collector``'s
+    next trajectory id. ``buffer_dir``: the folder of ``checkpoints/`` that holds the replay
+    buffer saved with it. The file it replaces becomes ``previous.pt`` beside it.
+
+    A failed write (a full disk) raises ``OSError`` naming the file; the checkpoints already
+    there are left as they were."""
+    path = Path(path)
     state = policy_state(cfg, network)
+    pool = getattr(collector, "_traj_pool_val", None)
     state.update(
         loss={k: v.detach().cpu() for k, v in loss.state_dict().items()},
         optimizers={name: opt.state_dict() for name, opt in optimizers.items()},
         counters=asdict(counters),
-        rng={"torch": torch.get_rng_state(), "env": env.get_rng_state()},
+        rng={
+            "torch": torch.get_rng_state(),
+            "env": env.get_rng_state(),
+            "buffers": {name: buffer_rng_state(b) for name, b in (buffers or {}).items() if b is not None},
+        },
+        env=env_state(env),
+        collector={"traj_pool": pool.state_dict()} if pool is not None else {},
+        buffer_dir=buffer_dir,
+        saved_at=time.time(),
     )
-    atomic_save(state, Path(path))
+    try:
+        atomic_save(state, path, previous=path.with_name(PREVIOUS_NAME))
+    except OSError as err:
+        reason = os.strerror(err.errno) if err.errno else str(err)
+        raise OSError(
+            f"could not write the checkpoint of epoch {counters.epoch} to {path}: {reason}"
+            + (f" (errno {errno.errorcode.get(err.errno, err.errno)})" if err.errno else "")
+        ) from err
 
 
 def load_checkpoint(path: str | os.PathLike, training: bool = False) -> dict:
@@ -126,7 +205,7 @@ def initialise_from(path, loss, network: torch.nn.Module, num_modules: int, kind
     their_n = int(cfg["env"]["num_modules"])
     if their_kind != kind:
         raise ValueError(f"network.init_from={path}: a {their_kind} network cannot start a network.kind={kind} run")
-    if kind != "factorised" and their_n != num_modules:
+    if not serves_any_module_count(kind) and their_n != num_modules:
         raise ValueError(
             f"network.init_from={path}: an {kind} network trained for {their_n} modules cannot start a "
             f"{num_modules}-module run (its sizes depend on n; network.kind=factorised does not)"
@@ -137,20 +216,154 @@ def initialise_from(path, loss, network: torch.nn.Module, num_modules: int, kind
             loss.load_state_dict({**loss.state_dict(), **networks}, strict=True)
             return f"actor, critics and target critics of {path} ({their_n} modules)"
         network.load_state_dict(state["actor"])
-        return f"actor of {path} ({their_n} modules)"
+        critics_from_actor(loss, network)
+        return f"actor of {path} ({their_n} modules); critics and target critics from its logits x alpha"
     except (RuntimeError, ValueError, KeyError) as err:
         raise CheckpointError(f"network.init_from={path}: its weights do not fit this run's networks: {err}") from err
 
 
-def restore_training_state(state: dict, loss, optimizers: dict, env) -> Counters:
-    """Load a training checkpoint's loss, optimisers and random states into a freshly built
-    run (same config); returns its counters."""
+def critics_from_actor(loss, network: torch.nn.Module) -> None:
+    """Start the twin critics and their targets as ``alpha x`` the actor's logits.
+
+    For a policy file, which holds no critics: under soft Q-learning the policy is
+    ``softmax(Q / alpha)``, so ``Q(s, a) = alpha * logit(s, a) + c(s)``, and critics started
+    this way rank the actions as the transferred policy does; the critics then learn ``c(s)``
+    and corrections from data. Critics started from nothing instead rate the actions the
+    policy never took at random, and the first actor updates follow them: a 10-module policy
+    continued at 14 modules with fresh critics fell from 88% to 0% training success within
+    two epochs of actor updates (``loss.actor_warmup_steps=800`` of critic-only steps before
+    did not prevent it).
+    """
+    scaled = copy.deepcopy(network).scale_output_(float(loss.log_alpha.detach().exp()))
+    values = scaled.state_dict()
+    current = loss.state_dict()
+    update = {}
+    for key, value in current.items():
+        for prefix in ("qvalue_network_params.module.", "target_qvalue_network_params.module."):
+            if key.startswith(prefix):
+                update[key] = values[key.removeprefix(prefix)].expand_as(value).clone()
+    loss.load_state_dict({**current, **update}, strict=True)
+
+
+def save_buffer(buffer, checkpoints: Path, epoch: int) -> str:
+    """Dump a replay buffer into ``checkpoints/buffer-<epoch>/`` (before the checkpoint that
+    names it is written: a crash while dumping leaves the older pair intact); returns the
+    folder's name."""
+    name = f"buffer-{epoch:06d}"
+    target = Path(checkpoints) / name
+    target.parent.mkdir(parents=True, exist_ok=True)
+    if target.exists():
+        shutil.rmtree(target)
+    buffer.dumps(str(target))
+    return name
+
+
+def prune_buffers(checkpoints: Path, keep: set) -> None:
+    """Delete the saved buffers of ``checkpoints/`` but those in ``keep`` (the ones
+    ``last.pt`` and ``previous.pt`` name)."""
+    for folder in Path(checkpoints).glob("buffer*"):
+        if folder.is_dir() and folder.name not in keep:
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+def buffer_dir_of(state: dict) -> str | None:
+    """The buffer folder saved with a checkpoint (``buffer`` for checkpoints written before
+    buffers were named by epoch)."""
+    return state["buffer_dir"] if "buffer_dir" in state else "buffer"
+
+
+def restore_training_state(state: dict, loss, optimizers: dict, env=None) -> Counters:
+    """Load a training checkpoint's loss and optimisers into a freshly built run (same
+    config); returns its counters. With ``env``, also the random states
+    (:func:`restore_random_state`, which a run calls once its collector exists)."""
     loss.load_state_dict(state["loss"])
     for name, opt in optimizers.items():
         opt.load_state_dict(state["optimizers"][name])
+    if env is not None:
+        restore_random_state(state, env)
+    return Counters(**state["counters"])
+
+
+def restore_random_state(state: dict, env, collector=None, buffers: dict | None = None) -> None:
+    """Put back what :func:`save_checkpoint` stored of the random streams: torch's, ``env``'s
+    generator, goals and goal counters, the ``buffers``' generators and the ``collector``'s
+    next trajectory id (what a checkpoint lacks, an older one, stays as built). Call it
+    after the collector is built: building one resets the environment."""
     torch.set_rng_state(state["rng"]["torch"])
     env.set_rng_state(state["rng"]["env"])
-    return Counters(**state["counters"])
+    for key, value in state.get("env", {}).items():
+        getattr(env, f"_{key}").copy_(value)
+    for name, saved in state["rng"].get("buffers", {}).items():
+        buffer = (buffers or {}).get(name)
+        if buffer is None:
+            continue
+        if saved["sampler"] is not None:
+            generator = torch.Generator()
+            generator.set_state(saved["sampler"])
+            buffer.set_rng(generator)
+        buffer._transform.load_state_dict(saved["transform"])
+    pool = state.get("collector", {}).get("traj_pool")
+    if pool is not None and getattr(collector, "_traj_pool_val", None) is not None:
+        collector._traj_pool_val.load_state_dict(pool)
+
+
+def find_resume_checkpoint(run_dir) -> tuple[dict, Path, str | None]:
+    """The training checkpoint a resume of ``run_dir`` continues from: ``checkpoints/last.pt``,
+    or ``previous.pt`` when the last one is unreadable or missing (a note then says so).
+    Raises ``FileNotFoundError`` saying why a run has no checkpoint (it stopped before its
+    first one, or the directory holds no run), or :class:`CheckpointError` for an unusable
+    file with no good one beside it."""
+    run_dir = Path(run_dir)
+    last = run_dir / "checkpoints" / "last.pt"
+    previous = last.with_name(PREVIOUS_NAME)
+    try:
+        return load_checkpoint(last, training=True), last, None
+    except FileNotFoundError:
+        if not previous.exists():
+            raise FileNotFoundError(_no_checkpoint_reason(run_dir, last)) from None
+        problem, first_error = "is missing", None
+    except CheckpointError as err:
+        if not previous.exists():
+            raise
+        problem, first_error = f"is unusable ({err})", err
+    try:
+        state = load_checkpoint(previous, training=True)
+    except (FileNotFoundError, CheckpointError):
+        if first_error is None:  # last.pt missing, previous.pt bad: that is the error to see
+            raise
+        raise first_error from None
+    note = f"{last} {problem}; resuming from {previous} (epoch {state['counters']['epoch']})"
+    return state, previous, note
+
+
+def _no_checkpoint_reason(run_dir: Path, last: Path) -> str:
+    """Why ``run_dir`` has no checkpoint, from what the run left: its config and its CSV logs."""
+    config = run_dir / ".hydra" / "config.yaml"
+    if not config.exists():
+        return f"checkpoint not found: {last} ({run_dir} holds no training run: no .hydra/config.yaml)"
+    try:
+        cfg = OmegaConf.load(config)
+        every = OmegaConf.select(cfg, "checkpoint.every")
+        every_min = OmegaConf.select(cfg, "checkpoint.every_min")
+        exp_name = OmegaConf.select(cfg, "logger.exp_name") or "msrs_sac"
+    except Exception:  # a damaged record still gets the short answer
+        every = every_min = None
+        exp_name = "msrs_sac"
+    frames = run_dir / str(exp_name) / "scalars" / "frames.csv"
+    progress = "before its first epoch"
+    if frames.exists():
+        lines = [line for line in frames.read_text().splitlines() if line.strip()]
+        minutes = max(0.0, (frames.stat().st_mtime - config.stat().st_mtime) / 60)
+        if lines:
+            progress = f"at epoch {int(float(lines[-1].split(',')[0]))}, {minutes:.1f} min after it started"
+    rules = []
+    if every:
+        rules.append(f"every {every} epochs")
+    if every_min:
+        rules.append(f"every {every_min:g} min")
+    schedule = f"checkpoints come {' or '.join(rules)}, at the end and on Ctrl-C or SIGTERM" if rules else ""
+    return (f"no checkpoint yet in {run_dir}: the run stopped {progress}, before its first checkpoint"
+            + (f" ({schedule})" if schedule else "") + "; start it again without resume=")
 
 
 def load_policy(path, device: str = "cpu", num_modules: int | None = None, masked: bool = True) -> TensorDictModuleBase:
@@ -181,7 +394,7 @@ def policy_from_state(
         kind = cfg["network"].get("kind", "mlp")
     except (KeyError, TypeError, ValueError, AttributeError) as err:
         raise CheckpointError(f"checkpoint {path}: its config lacks or mangles {err}") from err
-    if num_modules is not None and trained_n != num_modules and kind != "factorised":
+    if num_modules is not None and trained_n != num_modules and not serves_any_module_count(kind):
         raise ValueError(f"checkpoint {path} was trained for {trained_n} modules, but {num_modules} modules were asked for")
     # A module-factorised network's weights do not depend on n: it runs at any module count.
     n = trained_n if num_modules is None else int(num_modules)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import os
 import runpy
 import sys
 from dataclasses import dataclass
@@ -14,6 +15,23 @@ from pathlib import Path
 import pytest
 
 DATA = Path(__file__).resolve().parent / "data"
+
+
+# torch.compile's precompiled C++ header (150 MB) goes to the system temp folder whatever
+# TORCHINDUCTOR_CACHE_DIR says, and stays there: the tests do without it. Measured on the two
+# compile tests: the same time with their kernels cached (below), about 40% longer cold.
+# A value set in the environment is kept.
+os.environ.setdefault("TORCHINDUCTOR_CPP_CACHE_PRECOMPILE_HEADERS", "0")
+
+
+def pytest_configure(config):
+    """torch.compile's kernel cache (~10 MB for the compile tests) goes to pytest's cache,
+    ``.pytest_cache/d/torchinductor``, instead of the system temp folder: kept between
+    sessions (a cold compile is slow) and removed by ``pytest --cache-clear``. A
+    ``TORCHINDUCTOR_CACHE_DIR`` of your own is kept."""
+    cache = getattr(config, "cache", None)  # None under -p no:cacheprovider: torch's default
+    if cache is not None and "TORCHINDUCTOR_CACHE_DIR" not in os.environ:
+        os.environ["TORCHINDUCTOR_CACHE_DIR"] = str(cache.mkdir("torchinductor"))
 
 
 @pytest.fixture(scope="session")

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import scipy.stats
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -39,6 +40,7 @@ from msrs_torchrl.evaluation import (
     wilson_interval,
 )
 from msrs_torchrl.evaluation.run import evaluate
+from msrs_torchrl.evaluation.statistics import summarise_mode
 from msrs_torchrl.networks import NEG_INF, actor_network, make_actor
 from msrs_torchrl.planning import shortest_path
 
@@ -227,6 +229,32 @@ def test_confidence_intervals():
     lo, hi = t_interval([0.9, 1.0])
     assert (lo + hi) / 2 == pytest.approx(0.95) and hi - lo == pytest.approx(2 * 12.706 * 0.05, rel=1e-3)
     assert t_interval([0.5]) is None
+
+
+@pytest.mark.parametrize("trials", [1, 7, 100, 2000])
+def test_intervals_of_shares_stay_in_the_unit_interval(trials):
+    # Wilson at 0, 1, n-1 and n successes: inside [0, 1], exact at the bounds, as scipy's
+    for successes in sorted({0, 1, trials - 1, trials}):
+        lo, hi = wilson_interval(successes, trials)
+        assert 0.0 <= lo <= successes / trials <= hi <= 1.0
+        ref = scipy.stats.binomtest(successes, trials).proportion_ci(0.95, method="wilson")
+        assert (lo, hi) == pytest.approx((ref.low, ref.high), abs=1e-12)
+    assert wilson_interval(0, trials)[0] == 0.0 and wilson_interval(trials, trials)[1] == 1.0
+    with pytest.raises(ValueError, match="successes"):
+        wilson_interval(trials + 1, trials)
+
+
+def test_round_success_interval_is_cut_to_the_unit_interval():
+    rates = [1.0] * 19 + [0.99]  # the whole t-interval would be about [0.996, 1.001]
+    lo, hi = t_interval(rates)
+    assert hi > 1.0  # the mean of any values: not cut
+    assert t_interval(rates, bounds=(0.0, 1.0)) == (lo, 1.0)
+    assert t_interval([0.0] * 19 + [0.01], bounds=(0.0, 1.0))[0] == 0.0
+    per_round = [{"success_rate": r, "success": [True] * round(100 * r) + [False] * round(100 * (1 - r)),
+                  "steps": [1] * 100, "moves": [1] * 100, "time_s": 0.1} for r in rates]
+    summary = summarise_mode(per_round, [{} for _ in rates], max_steps=4)["success_rate"]
+    assert summary["ci95_t"] == [lo, 1.0] and summary["mean"] == pytest.approx(0.9995)
+    assert 0.0 <= summary["ci95_wilson"][0] <= summary["ci95_wilson"][1] <= 1.0
 
 
 # --------------------------------------------------------------------------- pairs file

@@ -117,3 +117,27 @@ def test_default_horizons_match_the_presets():
     assert OmegaConf.load(CONF_DIR / "config.yaml").env.max_steps == DEFAULT_MAX_STEPS[4]
     assert default_max_steps(5) == DEFAULT_MAX_STEPS[6] and default_max_steps(7) == DEFAULT_MAX_STEPS[8]
     assert default_max_steps(9) == 40 and default_max_steps(10) == 45 and default_max_steps(12) == 54
+
+
+def test_build_training_is_what_train_runs_on_and_warmup_keeps_the_actor():
+    """``build_training`` gives the run's parts from its config (the same initial weights for
+    the same seed), and ``loss.actor_warmup_steps`` steps the critics only."""
+    from msrs_torchrl.training import build_training, make_collector, tag_rows
+
+    cfg = compose_config("config", ["modules=3", "collector.episodes_per_epoch=8", "buffer.batch_size=32",
+                                    "buffer.slice_len=8", "loss.actor_warmup_steps=4", "epochs=2"])
+    first, second = build_training(cfg), build_training(cfg)
+    for a, b in zip(first.loss.parameters(), second.loss.parameters(), strict=True):
+        assert torch.equal(a, b)
+    collector = make_collector(cfg, first.env, first.policy, epochs=1)
+    for data in collector:
+        first.buffer.extend(tag_rows(data, 0).reshape(-1))
+    collector.shutdown()
+    actor = {k: v.clone() for k, v in first.loss.actor_network_params.flatten_keys().items()}
+    for step in range(4):
+        first.update(first.buffer.sample(), step)
+    assert first.counters.gradient_steps == 4 and first.counters.actor_updates == 0
+    assert all(torch.equal(actor[k], v) for k, v in first.loss.actor_network_params.flatten_keys().items())
+    first.update(first.buffer.sample(), 0)  # the first step after the warm-up is an actor step
+    assert first.counters.actor_updates == 1
+    assert any(not torch.equal(actor[k], v) for k, v in first.loss.actor_network_params.flatten_keys().items())

@@ -8,6 +8,7 @@ was taken from, and the stored desired goal is ``[-1, -1]`` so relabelled rows a
 from __future__ import annotations
 
 import contextlib
+import warnings
 
 import pytest
 import torch
@@ -366,6 +367,24 @@ def test_relabelled_fraction_is_binomial(her_ratio):
     frac, n = rel.float().mean().item(), rel.numel()
     sigma = (her_ratio * (1 - her_ratio) / n) ** 0.5
     assert abs(frac - her_ratio) <= 5 * sigma + 1e-9, (frac, her_ratio, n)
+
+
+def test_a_sampler_of_single_transitions_is_named_once():
+    """Under a RandomSampler each transition stands alone in its batch: "future" can only be
+    its own next goal. The transform says so once, naming the fix; slices raise nothing."""
+    batches, _ = coded_batches(num_envs=16, frames=9, num_batches=10, seed=4)
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(2000), sampler=RandomSampler(), batch_size=128)
+    rb.append_transform(HindsightRelabel(coded_reward, her_ratio=1.0))
+    fill(rb, batches)
+    with pytest.warns(UserWarning, match=r"own next achieved goal: sample slices .*SliceSampler"):
+        rel, _, step, _, src = decode(rb.sample())
+    assert (src[rel] == step[rel]).all()  # the degenerate relabelling the warning is about
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rb.sample()  # once per transform
+        sliced = fill(make_her_replay_buffer(2000, 128, 8, coded_reward, her_ratio=1.0), batches)
+        for _ in range(5):
+            sliced.sample()
 
 
 def test_default_slice_sampler_would_overwrite_termination():

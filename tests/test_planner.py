@@ -332,3 +332,18 @@ def test_bfs_max_depth_stops_early():
     assert not result.complete
     assert result.level_sizes == [1, 8, 24, 60]
     assert result.max_distance == 3
+
+
+@pytest.mark.parametrize(
+    "start, goal",
+    [
+        ([["0", "0", "0"], ["0", "1", "0"], ["0", "2", "0"], ["0", "-1", "0"]], _LINE4),
+        (_LINE4, [["0", "0", "0"], ["1", "0", "0"], ["0", "1", "0"], ["0", "-1", "0"]]),
+        (_LINE4, "a goal"),
+        (_LINE4, [[0, 0, 0], [1, 0, 0], [0, 1, 0], [None, -1, 0]]),
+    ],
+    ids=["string-start", "string-goal", "a-string", "none"],
+)
+def test_non_numeric_coordinates_are_a_value_error(start, goal):
+    with pytest.raises(ValueError, match="integer coordinates"):
+        shortest_path(start, goal)

@@ -21,7 +21,7 @@ def from_the_line(policy, modules: int, count: int, max_steps: int, mode: str, *
 @pytest.mark.parametrize("modules, greedy, floor", [(4, True, 0.99), (4, False, 0.98), (6, False, 0.90), (6, True, 0.85)])
 def test_pretrained_policy_on_fresh_goals(modules, greedy, floor):
     torch.set_num_threads(1)
-    policy = msrs_torchrl.load_policy(PRETRAINED / f"modules{modules}.pt", num_modules=modules)
+    policy = msrs_torchrl.load_policy(PRETRAINED / f"mlp{modules}_paper.pt", num_modules=modules)
     cfg = policy.config
     _, result = from_the_line(policy, modules, 300, cfg["env"]["max_steps"], "greedy" if greedy else "sampled", seed=5)
     # Measured over 20 x 100 goals (README): 4 modules 99.85% sampled / 100% greedy,
@@ -31,12 +31,12 @@ def test_pretrained_policy_on_fresh_goals(modules, greedy, floor):
 
 
 def test_pretrained_eight_module_policy_guides_search_to_every_goal():
-    """pretrained/modules8.pt (the paper's MLP at 8 modules, a baseline): measured over 20 x 100
+    """pretrained/mlp8_paper.pt (the paper's MLP at 8 modules, a baseline): measured over 20 x 100
     goals 68.75% loop-free greedy, and policy search solved 200 of 200 (README)."""
     from msrs_torchrl.planning import plan
 
     torch.set_num_threads(1)
-    policy = msrs_torchrl.load_policy(PRETRAINED / "modules8.pt", num_modules=8)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "mlp8_paper.pt", num_modules=8)
     max_steps = policy.config["env"]["max_steps"]
     start = lattice.line_configuration(8)
     goals, result = from_the_line(policy, 8, 300, max_steps, "loop_free")
@@ -50,27 +50,27 @@ def test_pretrained_eight_module_policy_guides_search_to_every_goal():
 
 @pytest.mark.parametrize("modules, mode, floor", [(4, "sampled", 0.97), (6, "loop_free", 0.95)])
 def test_pretrained_factorised_network_at_its_own_and_another_module_count(modules, mode, floor):
-    """pretrained/factorised4.pt: the module-factorised network trained at 4 modules only, one
+    """pretrained/factorised4_paper.pt: the module-factorised network trained at 4 modules only, one
     set of weights at any n. Measured over 20 x 100 goals (README): 99.65% sampled at 4 modules,
     98.70% loop-free greedy at 6 (never trained there); floors about 3.5 standard deviations
     below on 300 goals."""
     from msrs_torchrl.envs import default_max_steps
 
     torch.set_num_threads(1)
-    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised4.pt", num_modules=modules)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised4_paper.pt", num_modules=modules)
     assert policy.trained_num_modules == 4 and policy.num_modules == modules
     _, result = from_the_line(policy, modules, 300, default_max_steps(modules), mode, seed=5)
     assert result.success_rate >= floor
 
 
 def test_pretrained_factorised_curriculum_network_at_eight_modules():
-    """pretrained/factorised6.pt (4 then 6 modules), never trained at 8: measured over 20 x 100
+    """pretrained/factorised6_paper.pt (4 then 6 modules), never trained at 8: measured over 20 x 100
     goals 98.75% loop-free greedy at 8 modules (README); the floor is about 3.5 standard
     deviations below on 200 goals."""
     from msrs_torchrl.envs import default_max_steps
 
     torch.set_num_threads(1)
-    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised6.pt", num_modules=8)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised6_paper.pt", num_modules=8)
     _, result = from_the_line(policy, 8, 200, default_max_steps(8), "loop_free", seed=5)
     assert result.success_rate >= 0.95
 
@@ -89,23 +89,23 @@ def test_pretrained_factorised_general_network_from_random_starts_to_uniform_goa
 
 
 def test_pretrained_factorised_eight_module_network_at_ten_modules():
-    """pretrained/factorised8.pt (4, 6, then 8 modules), never trained at 10: measured over
+    """pretrained/factorised8_paper.pt (4, 6, then 8 modules), never trained at 10: measured over
     20 x 100 goals 98.10% loop-free greedy at 10 modules (README); the floor leaves room for
     sampling noise on 100 goals."""
     from msrs_torchrl.envs import default_max_steps
 
     torch.set_num_threads(1)
-    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised8.pt", num_modules=10)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised8_paper.pt", num_modules=10)
     _, result = from_the_line(policy, 10, 100, default_max_steps(10), "loop_free", seed=5)
     assert result.success_rate >= 0.92
 
 
 def test_pretrained_ten_module_policy():
-    """pretrained/modules10.pt (the 10-module preset, continued from the 8-module factorised
+    """pretrained/factorised10_paper.pt (the 10-module preset, continued from the 8-module factorised
     run): measured over 20 x 100 goals 99.05% loop-free greedy at 10 modules (README); the
     floor leaves about 4 standard deviations for sampling noise on 100 goals."""
     torch.set_num_threads(1)
-    policy = msrs_torchrl.load_policy(PRETRAINED / "modules10.pt")
+    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised10_paper.pt")
     assert policy.num_modules == 10
     _, result = from_the_line(policy, 10, 100, policy.config["env"]["max_steps"], "loop_free", seed=5)
     assert result.success_rate >= 0.95

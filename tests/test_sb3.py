@@ -91,7 +91,7 @@ def test_dqn_with_her_trains_on_the_goal_view():
 
 
 def test_peers_benchmark_evaluates_sb3_models_with_our_evaluation_code():
-    """benchmarks/peers.py's adapter: an SB3 model as a policy for run_episodes, masked
+    """experiments/peers.py's adapter: an SB3 model as a policy for run_episodes, masked
     (MaskablePPO: never an action outside the mask) and unmasked (DQN's no-ops)."""
     import importlib.util
     from pathlib import Path
@@ -99,7 +99,7 @@ def test_peers_benchmark_evaluates_sb3_models_with_our_evaluation_code():
     from msrs_torchrl.evaluation import draw_pairs, run_episodes
 
     sb3_contrib = pytest.importorskip("sb3_contrib")
-    spec = importlib.util.spec_from_file_location("peers", Path(__file__).resolve().parents[1] / "benchmarks" / "peers.py")
+    spec = importlib.util.spec_from_file_location("peers", Path(__file__).resolve().parents[1] / "experiments" / "peers.py")
     peers = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(peers)
     starts, goals = draw_pairs(4, 32, torch.Generator().manual_seed(0))

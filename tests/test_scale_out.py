@@ -207,7 +207,7 @@ def test_submitit_local_sweep_makes_two_runs_and_one_table(tmp_path):
     for run in runs:  # each job ran with one torch thread (submitit: cpus_per_task, unset -> 1)
         assert "1 torch threads" in (run.run_dir / "train.log").read_text()
     table = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "results_table.py"), "--sweep", str(sweep),
+        [sys.executable, str(ROOT / "experiments" / "results_table.py"), "--sweep", str(sweep),
          "--eval", "rounds=2", "goals=10", "threads=1"],
         cwd=tmp_path, capture_output=True, text=True, timeout=300, env=env,
     )

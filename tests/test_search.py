@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 from torch import nn
@@ -170,9 +172,65 @@ def test_exhausted_budgets_and_missing_policy_are_clear_errors():
         plan(start, goal, "search", policy=policy, max_depth=2)
     with pytest.raises(PathNotFoundError, match="did not reach the goal within 2 moves"):
         plan(start, goal, "rollout", policy=policy, max_steps=2)
-    with pytest.raises(ValueError, match="needs a policy"):
-        plan(start, goal, "search")
+    with pytest.raises(ValueError, match="no shipped model for 5 modules under the paper protocol: it serves 4, 6, 8, 9, 10"):
+        plan(lattice.line_configuration(5), lattice.line_configuration(5), "search")  # no policy, no model
     with pytest.raises(ValueError, match="method must be one of"):
         plan(start, goal, "magic", policy=policy)
     with pytest.raises(ValueError, match="beam_width"):
         plan(start, goal, "search", policy=policy, beam_width=0)
+
+
+STRING_START = [["0", "0", "0"], ["0", "1", "0"], ["0", "2", "0"], ["0", "-1", "0"]]
+
+
+@pytest.mark.parametrize("method", ["exact", "search", "rollout", "auto"])
+def test_string_coordinates_are_the_same_value_error_from_every_method(method):
+    policy = policy_of(Uniform, 4)
+    line = lattice.line_configuration(4)
+    with pytest.raises(ValueError, match=r"start must hold integer coordinates \[x, y, z\], got str '0'"):
+        plan(STRING_START, line, method, policy=policy)
+    with pytest.raises(ValueError, match=r"goal must hold integer coordinates \[x, y, z\], got str '0'"):
+        plan(line, STRING_START, method, policy=policy)
+    with pytest.raises(ValueError, match="integer coordinates"):
+        plan(line, [[True, False, False]] * 4, method, policy=policy)
+
+
+def test_string_coordinates_in_the_other_planning_functions():
+    from msrs_torchrl.planning import bfs_distances_from, shortest_path_lengths
+
+    line = lattice.line_configuration(4)
+    for call in (lambda: shortest_path_lengths(line, [STRING_START]), lambda: bfs_distances_from(STRING_START),
+                 lambda: policy_search(policy_of(Uniform, 4), STRING_START, line),
+                 lambda: policy_rollout(policy_of(Uniform, 4), line, STRING_START, max_steps=4)):
+        with pytest.raises(ValueError, match="integer coordinates"):
+            call()
+
+
+@pytest.mark.parametrize("method", ["search", "rollout", "auto"])
+def test_a_policy_for_another_module_count_is_one_clear_error(method):
+    """An MLP trained for 4 modules asked to plan for 6: one ValueError naming both counts (it
+    used to be torch's "mat1 and mat2 shapes cannot be multiplied")."""
+    import msrs_torchrl
+
+    mlp4 = msrs_torchrl.load_policy(Path(__file__).resolve().parents[1] / "pretrained" / "mlp4_paper.pt")
+    start = lattice.line_configuration(6)
+    goal = torch.tensor([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0, 0, 1], [1, 0, 1]])
+    with pytest.raises(ValueError, match="trained for 4 modules but the start has 6 modules"):
+        plan(start, goal, method, policy=mlp4)
+    # a bare actor that does not record its count: the same error type, from the forward pass
+    bare = make_actor(4, lattice.num_actions(4))
+    with pytest.raises(ValueError, match="the start has 6 modules"):
+        plan(start, goal, method, policy=bare)
+    with pytest.raises(ValueError, match="was trained for 4 modules, but 6 modules were asked for"):
+        msrs_torchrl.load_policy(Path(__file__).resolve().parents[1] / "pretrained" / "mlp4_paper.pt", num_modules=6)
+
+
+def test_a_factorised_policy_loaded_for_another_count_still_plans():
+    """The factorised network's weights do not depend on n: loaded at 4, it plans at 6."""
+    import msrs_torchrl
+
+    f4 = msrs_torchrl.load_policy(Path(__file__).resolve().parents[1] / "pretrained" / "factorised4_paper.pt")
+    start = lattice.line_configuration(6)
+    goal = torch.tensor([[0, 0, 0], [0, 1, 0], [0, 2, 0], [0, 3, 0], [0, -1, 0], [1, -1, 0]])
+    actions = plan(start, goal, "search", policy=f4, beam_width=16, max_depth=8)
+    assert play_in_env(start, goal, actions)

@@ -15,6 +15,7 @@ from msrs_torchrl.config.schema import (
     MODES,
     PROTOCOLS,
     EvaluateConfig,
+    PlanConfig,
     TrainConfig,
     register_configs,
 )
@@ -28,6 +29,7 @@ from msrs_torchrl.config.validation import (
 __all__ = [
     "TrainConfig",
     "EvaluateConfig",
+    "PlanConfig",
     "MODES",
     "PROTOCOLS",
     "register_configs",

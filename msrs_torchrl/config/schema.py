@@ -1,8 +1,9 @@
-"""Typed (structured) Hydra schemas of ``train.py`` and ``evaluate.py``.
+"""Typed (structured) Hydra schemas of ``train.py``, ``evaluate.py`` and ``plan.py``.
 
 The dataclasses declare every key, its type and its allowed range; they hold no values.
 The values live in one place each: ``conf/config.yaml`` (training; the paper's 4-module
-setting), ``conf/modules/*.yaml`` (only what a preset changes) and ``conf/evaluate.yaml``.
+setting), ``conf/modules/*.yaml`` (only what a preset changes), ``conf/evaluate.yaml`` and
+``conf/plan.yaml``.
 A mistyped key or a value of the wrong type fails when Hydra composes the configuration;
 :mod:`msrs_torchrl.config.validation` then checks the ranges declared here.
 """
@@ -16,14 +17,16 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
-from msrs_torchrl.lattice import GOAL_SAMPLERS, START_SAMPLERS
+from msrs_torchrl.lattice import GOAL_SAMPLERS, MAX_MODULES, START_SAMPLERS
+from msrs_torchrl.evaluation.modes import MODES as EVAL_MODE_NAMES
+from msrs_torchrl.networks import NETWORK_KINDS
 
-__all__ = ["TrainConfig", "EvaluateConfig", "register_configs", "MODES", "PROTOCOLS", "LOGGER_BACKENDS"]
+__all__ = ["TrainConfig", "EvaluateConfig", "PlanConfig", "register_configs", "MODES", "PROTOCOLS", "PLAN_METHODS", "LOGGER_BACKENDS"]
 
 #: How a policy is run at test time: ``sampled`` from it (the published code), ``greedy`` (the
 #: most probable valid action), ``loop_free`` (greedy, never back to a visited configuration)
 #: or ``search`` (policy-guided beam search, its plan played move by move).
-MODES = ("sampled", "greedy", "loop_free", "search")
+MODES = EVAL_MODE_NAMES  # evaluation modes by name: msrs_torchrl.evaluation.modes.EVAL_MODES
 #: Test protocols of ``evaluate.py``: (start sampler, goal sampler).
 PROTOCOLS = {"paper": ("line", "growth"), "general": ("random", "uniform")}
 #: ``logger.backend`` choices: TorchRL's loggers (wandb offline and mlflow to local files
@@ -76,7 +79,7 @@ def no_check() -> Any:
 
 @dataclass
 class EnvConfig:
-    num_modules: int = _key(lambda v: 2 <= v <= 16, "must be in [2, 16]")
+    num_modules: int = _key(lambda v: 2 <= v <= MAX_MODULES, f"must be in [2, {MAX_MODULES}]")
     max_steps: int = at_least(1)
     goal_sampler: str = one_of(GOAL_SAMPLERS)
     start: str = one_of(START_SAMPLERS)
@@ -96,7 +99,7 @@ class CollectorConfig:
 
 @dataclass
 class NetworkConfig:
-    kind: str = one_of(("mlp", "factorised"))
+    kind: str = one_of(NETWORK_KINDS)
     hidden_sizes: list[int] = _key(
         lambda v: len(v) >= 1 and all(h >= 1 for h in v), "must be a non-empty list of positive sizes"
     )
@@ -116,6 +119,7 @@ class LossConfig:
     init_log_alpha: float = no_check()
     actor_update_every: int = at_least(1)
     target_update_every: int = at_least(1)
+    actor_warmup_steps: int = at_least(0)
 
 
 @dataclass
@@ -158,6 +162,7 @@ class LoggerConfig:
 @dataclass
 class CheckpointConfig:
     every: int = at_least(1)
+    every_min: float = at_least(0)
     save_buffer: bool = no_check()
 
 
@@ -244,8 +249,38 @@ class EvaluateConfig:
     progress: bool = no_check()
 
 
+# --------------------------------------------------------------------------- plan.py
+
+#: ``plan.py method=...`` (as :data:`msrs_torchrl.planning.METHODS`).
+PLAN_METHODS = ("auto", "exact", "bounded", "search", "rollout")
+
+
+@dataclass
+class PlanConfig:
+    """Schema of ``conf/plan.yaml``; see the comments there."""
+
+    start: Any = no_check()  # required: a file or a named shape, checked with its own message
+    goal: Any = no_check()  # required, likewise
+    method: str = one_of(PLAN_METHODS)
+    num_modules: Any = _optional_int_at_least(2)
+    protocol: Any = _key(lambda v: v is None or v in PROTOCOLS, f"must be null (from the start) or one of {tuple(PROTOCOLS)}")
+    checkpoint: Any = no_check()
+    seed: int = no_check()
+    beam_widths: list[int] = _key(lambda v: len(v) >= 1 and all(w >= 1 for w in v), "must be a non-empty list of widths >= 1")
+    beam_width: int = at_least(1)
+    max_moves: int = at_least(1)
+    exact_fallback: bool = no_check()
+    weight: float = _key(lambda v: v >= 1, "must be >= 1 (the plan's bound: length <= weight x optimum)")
+    out: Any = no_check()
+    figure: Any = no_check()
+    html: Any = no_check()
+    threads: int = threads_key()
+
+
 def register_configs() -> None:
-    """Register the schemas as ``train_schema`` and ``evaluate_schema`` for the YAML defaults lists."""
+    """Register the schemas as ``train_schema``, ``evaluate_schema`` and ``plan_schema`` for the
+    YAML defaults lists."""
     store = ConfigStore.instance()
     store.store(name="train_schema", node=TrainConfig)
     store.store(name="evaluate_schema", node=EvaluateConfig)
+    store.store(name="plan_schema", node=PlanConfig)

@@ -27,6 +27,8 @@ def _check_schema(cfg: DictConfig, schema, prefix: str = "") -> None:
         if key not in fields:
             raise ConfigError(f"unknown config key {prefix}{key}: the schema has no such key (added with +{prefix}{key}=...?)")
     for name, spec in fields.items():
+        if name not in cfg:
+            raise ConfigError(f"config key {prefix}{name} has no value (removed with ~{prefix}{name}?)")
         value = OmegaConf.select(cfg, name, throw_on_missing=False)
         if OmegaConf.is_missing(cfg, name):
             raise ConfigError(f"config key {prefix}{name} has no value")

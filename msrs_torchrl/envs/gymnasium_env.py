@@ -16,8 +16,9 @@ Keyword arguments (the same for ``make`` and ``make_vec``):
   whole ``Discrete`` space, so an action that the mask forbids is ignored and earns the no-op
   reward; ``"raise"`` makes it a ``ValueError``;
 * every other :class:`~msrs_torchrl.MSRSEnv` argument: ``goal_sampler``, ``start``,
-  ``start_positions``, ``episodes_per_goal``, ``distance_scale``, ``success_reward``,
-  ``noop_reward``, ``seed``.
+  ``start_positions``, ``episodes_per_goal``, ``reward`` (a
+  :class:`~msrs_torchrl.envs.GoalReward`; or its constants ``distance_scale``,
+  ``success_reward``, ``noop_reward``), ``seed``.
 
 The observation is a ``Dict`` with ``positions`` (``observation`` in the goal view),
 ``achieved_goal``, ``desired_goal`` (``(n, 3)`` int64, module 0's frame) and ``action_mask``
@@ -38,7 +39,7 @@ from tensordict import TensorDict
 
 from msrs_torchrl import lattice
 from msrs_torchrl.envs.msrs import MSRSEnv, default_max_steps
-from msrs_torchrl.envs.reward import goal_reward
+from msrs_torchrl.envs.reward import goal_reward  # noqa: F401  (the docstring names it)
 
 __all__ = ["MSRSGymEnv", "MSRSGoalEnv", "PREVIOUS_KEY"]
 
@@ -146,14 +147,7 @@ def compute_goal_reward(env: MSRSEnv, achieved_goal, desired_goal, info) -> np.n
     if goal.shape != after.shape:
         raise ValueError(f"desired_goal has shape {goal.shape}, achieved_goal {after.shape}: they must match")
     before = _as_configurations(_previous_configurations(info, after.shape), n, PREVIOUS_KEY)
-    reward, _ = goal_reward(
-        torch.as_tensor(before),
-        torch.as_tensor(after),
-        torch.as_tensor(goal),
-        distance_scale=env.distance_scale,
-        success_reward=env.success_reward,
-        noop_reward=env.noop_reward,
-    )
+    reward, _ = env.reward.compute(torch.as_tensor(before), torch.as_tensor(after), torch.as_tensor(goal))
     reward = reward.squeeze(-1).numpy()
     return reward[()] if reward.ndim == 0 else reward  # one transition: a float32 scalar
 

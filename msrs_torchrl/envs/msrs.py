@@ -11,7 +11,7 @@ from torchrl.envs import EnvBase
 
 from msrs_torchrl import lattice
 from msrs_torchrl.envs.lattice_backend import make_lattice
-from msrs_torchrl.envs.reward import GoalReward, shaped_reward
+from msrs_torchrl.envs.reward import GoalReward
 from msrs_torchrl.lattice import reference
 
 __all__ = ["MSRSEnv", "START_MODES", "INVALID_ACTION_MODES", "DEFAULT_MAX_STEPS", "default_max_steps", "invalid_action_mode"]
@@ -20,17 +20,21 @@ START_MODES = (*lattice.START_SAMPLERS, "given")
 INVALID_ACTION_MODES = ("raise", "noop")
 
 #: Episode horizons of the presets (``conf/modules/*.yaml``; a test keeps the two equal).
-DEFAULT_MAX_STEPS = {3: 10, 4: 16, 6: 25, 8: 36, 10: 45}
+DEFAULT_MAX_STEPS = {3: 10, 4: 16, 6: 25, 8: 36, 10: 45, 14: 80}
 
 
 def default_max_steps(num_modules: int) -> int:
     """The preset's horizon for ``num_modules``; between presets up to 8 modules, the next
-    larger preset's; above 8, 4.5 steps per module (the 8-module preset's ratio, which the
-    10-module preset keeps)."""
+    larger preset's; 9 to 13, 4.5 steps per module (the 8-module preset's ratio, which the
+    10-module preset keeps); above 14, ``0.4 n^2`` to the nearest ten, as at 14 (80): plans
+    from the line grow faster than n there (the lower bound's mean is 20 moves at 10 modules,
+    41 at 14 and 86 at 20, ``benchmarks/large_n.py``)."""
     if num_modules in DEFAULT_MAX_STEPS:
         return DEFAULT_MAX_STEPS[num_modules]
     larger = [n for n in DEFAULT_MAX_STEPS if num_modules < n <= 8]
-    return DEFAULT_MAX_STEPS[min(larger)] if larger else int(4.5 * num_modules)
+    if larger:
+        return DEFAULT_MAX_STEPS[min(larger)]
+    return int(4.5 * num_modules) if num_modules < 14 else int(round(0.04 * num_modules**2) * 10)
 
 
 def invalid_action_mode(masked: bool) -> str:
@@ -61,7 +65,9 @@ class MSRSEnv(EnvBase):
         start_positions: the configuration for ``start="given"``.
         episodes_per_goal: a new goal is drawn after this many episodes of an environment
             (the published code: 10 for 4 modules, 15 for 6).
-        distance_scale, success_reward, noop_reward: the reward's constants (spec).
+        reward: the reward (:class:`~msrs_torchrl.envs.GoalReward`; the spec's by default).
+        distance_scale, success_reward, noop_reward: the reward's constants, when no
+            ``reward`` is given (the older spelling).
         invalid_action: ``"raise"`` (a forbidden action is an error naming the
             environments and actions) or ``"noop"`` (it leaves the configuration
             unchanged and earns the no-op reward: the paper's ablation without a mask).
@@ -92,6 +98,7 @@ class MSRSEnv(EnvBase):
         start: str = "line",
         start_positions=None,
         episodes_per_goal: int = 1,
+        reward: GoalReward | None = None,
         distance_scale: float = 40.0,
         success_reward: float = 10.0,
         noop_reward: float = -1.0,
@@ -114,8 +121,6 @@ class MSRSEnv(EnvBase):
             raise ValueError(f"start must be one of {START_MODES}, got {start!r}")
         if invalid_action not in INVALID_ACTION_MODES:
             raise ValueError(f"invalid_action must be one of {INVALID_ACTION_MODES}, got {invalid_action!r}")
-        if not distance_scale > 0:
-            raise ValueError(f"distance_scale must be > 0, got {distance_scale!r}")
         batch_size = torch.Size(batch_size)
         if any(b < 1 for b in batch_size):
             raise ValueError(f"batch_size must be positive, got {tuple(batch_size)}")
@@ -126,9 +131,8 @@ class MSRSEnv(EnvBase):
         self.goal_sampler = goal_sampler
         self.start = start
         self.episodes_per_goal = episodes_per_goal
-        self.distance_scale = float(distance_scale)
-        self.success_reward = float(success_reward)
-        self.noop_reward = float(noop_reward)
+        self.reward = reward if reward is not None else GoalReward(
+            float(distance_scale), float(success_reward), float(noop_reward))
         self.invalid_action = invalid_action
         if start == "given":
             if start_positions is None:
@@ -316,9 +320,7 @@ class MSRSEnv(EnvBase):
         positions, distance, success, mask = self._lattice.step(self._positions, self._goals, action)
         unchanged = action == lattice.noop_action(self.num_modules)
         # D(s, g) is cached from the previous step, so a step computes one distance.
-        reward = shaped_reward(
-            success, unchanged, self._distance - distance, self.distance_scale, self.success_reward, self.noop_reward
-        )
+        reward = self.reward.shaped(success, unchanged, self._distance - distance)
         self._positions = positions
         self._distance = distance
         self._mask = mask
@@ -346,8 +348,8 @@ class MSRSEnv(EnvBase):
         return self.reward_function()(tensordict)
 
     def reward_function(self):
-        """A picklable ``reward_fn(td) -> (reward, terminated)`` with this env's constants."""
-        return GoalReward(self.distance_scale, self.success_reward, self.noop_reward)
+        """A picklable ``reward_fn(td) -> (reward, terminated)``: this env's :class:`GoalReward`."""
+        return self.reward
 
 
 class _BatchSizeError(ValueError, RuntimeError):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, fields
+
 import torch
 from tensordict import TensorDictBase
 
@@ -62,20 +64,39 @@ def shaped_reward(
     return reward.to(torch.float32)
 
 
+@dataclass(frozen=True)
 class GoalReward:
-    """Picklable callable form of :func:`goal_reward` for replay-buffer transforms."""
+    """The reward, as one object: its constants, the shaped reward of the environment step
+    (:meth:`shaped`) and the picklable ``reward_fn(td) -> (reward, terminated)`` of
+    replay-buffer transforms such as HER (``__call__``).
 
-    def __init__(self, distance_scale: float = 40.0, success_reward: float = 10.0, noop_reward: float = -1.0):
-        self.distance_scale = distance_scale
-        self.success_reward = success_reward
-        self.noop_reward = noop_reward
+    ``MSRSEnv(reward=...)``, its Gymnasium views and ``train.py``'s ``reward=`` config group
+    (``conf/reward/``) all take it, so a new term of the reward is a field here, its use in
+    :meth:`shaped`, and its value in the config group.
+    """
+
+    distance_scale: float = 40.0
+    success_reward: float = 10.0
+    noop_reward: float = -1.0
+
+    def __post_init__(self):
+        if not self.distance_scale > 0:
+            raise ValueError(f"distance_scale must be > 0, got {self.distance_scale!r}")
+
+    @classmethod
+    def from_config(cls, reward) -> GoalReward:
+        """From a mapping with the fields' names (the ``reward`` config node)."""
+        return cls(**{f.name: float(reward[f.name]) for f in fields(cls)})
+
+    def shaped(self, success: torch.Tensor, unchanged: torch.Tensor, progress: torch.Tensor) -> torch.Tensor:
+        """:func:`shaped_reward` with these constants."""
+        return shaped_reward(success, unchanged, progress, self.distance_scale, self.success_reward, self.noop_reward)
+
+    def compute(self, achieved_goal, next_achieved_goal, desired_goal) -> tuple[torch.Tensor, torch.Tensor]:
+        """:func:`goal_reward` with these constants: ``(reward, terminated)``."""
+        return goal_reward(achieved_goal, next_achieved_goal, desired_goal, self.distance_scale,
+                           self.success_reward, self.noop_reward)
 
     def __call__(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        return goal_reward(
-            tensordict.get("achieved_goal"),
-            tensordict.get(("next", "achieved_goal")),
-            tensordict.get("desired_goal"),
-            distance_scale=self.distance_scale,
-            success_reward=self.success_reward,
-            noop_reward=self.noop_reward,
-        )
+        return self.compute(tensordict.get("achieved_goal"), tensordict.get(("next", "achieved_goal")),
+                            tensordict.get("desired_goal"))

@@ -7,18 +7,11 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.envs.utils import set_exploration_type
 
 from msrs_torchrl import lattice
-from msrs_torchrl.config import MODES
 from msrs_torchrl.envs import MSRSEnv
-from msrs_torchrl.planning import (
-    PathNotFoundError,
-    configuration_hash,
-    loop_free_actions,
-    policy_search,
-)
-from msrs_torchrl.planning.search import policy_log_probs
+from msrs_torchrl.evaluation.modes import EVAL_MODES, MODES
 
 __all__ = ["EpisodeResults", "run_episodes", "replay_states"]
 
@@ -57,12 +50,12 @@ def run_episodes(
     ``starts`` and ``goals`` are ``(N, n, 3)``. A pair counts as a success if it matches its
     goal within ``max_steps`` steps; its later steps are not used.
 
-    ``mode`` (see :data:`~msrs_torchrl.config.MODES`): ``"sampled"`` (actions drawn from the
-    policy; ``seed`` seeds torch's global generator they use), ``"greedy"`` (the most probable
-    valid action), ``"loop_free"`` (the most probable valid action that leads to a configuration
-    not yet visited in the episode) or ``"search"`` (the plan of
-    :func:`~msrs_torchrl.planning.policy_search` with ``beam_width``, at most ``max_steps``
-    moves, played move by move). ``greedy=True/False`` is the older spelling of ``mode``.
+    ``mode``, a name of :data:`~msrs_torchrl.evaluation.modes.EVAL_MODES`: ``"sampled"``
+    (actions drawn from the policy; ``seed`` seeds torch's global generator they use),
+    ``"greedy"`` (the most probable valid action), ``"loop_free"`` (the most probable valid
+    action that leads to a configuration not yet visited in the episode) or ``"search"`` (the
+    plan of :func:`~msrs_torchrl.planning.policy_search` with ``beam_width``, at most
+    ``max_steps`` moves, played move by move). ``greedy=True/False`` is the older spelling of ``mode``.
     ``invalid_action="noop"`` evaluates a policy trained without the mask under the rules it
     was trained with.
     """
@@ -80,29 +73,17 @@ def run_episodes(
     moves = torch.zeros(num, dtype=torch.int64)
     actions = torch.full((num, max_steps), -1, dtype=torch.int64)
     noop = lattice.noop_action(n)
-    plans = _search_plans(policy, starts, goals, max_steps, beam_width) if mode == "search" else None
-    loop_free = mode == "loop_free"
-    visited = configuration_hash(td["positions"])[:, None] if loop_free else None
-    exploration = ExplorationType.RANDOM if mode == "sampled" else ExplorationType.DETERMINISTIC
-    with set_exploration_type(exploration):
+    picker = EVAL_MODES[mode](policy, td["positions"], td["desired_goal"], max_steps, beam_width, device)
+    with set_exploration_type(picker.exploration):
         for t in range(max_steps):
             active = ~success
             previous = td["positions"]
-            if mode == "search":
-                action = torch.where(plans[:, t] >= 0, plans[:, t], noop)
-            elif loop_free:
-                log_probs = policy_log_probs(policy, previous.to(device), td["desired_goal"].to(device),
-                                             td["action_mask"].to(device)).cpu()
-                action = loop_free_actions(log_probs, td["action_mask"], previous, visited)
-            else:
-                action = policy(td.to(device)).to("cpu")["action"]
             # Finished pairs take the always-valid no-op so they stay on their goal.
-            action = torch.where(active, action, noop)
+            action = torch.where(active, picker.actions(td, t), noop)
             td["action"] = action
             actions[:, t] = torch.where(active, action, -1)
             td = env.step(td)["next"]
-            if loop_free:
-                visited = torch.cat([visited, configuration_hash(td["positions"])[:, None]], dim=1)
+            picker.observe(td)
             moves += ((td["positions"] != previous).flatten(1).any(-1) & active).long()
             reached = td["terminated"].squeeze(-1) & active
             steps[reached] = t + 1
@@ -110,18 +91,6 @@ def run_episodes(
             if success.all():
                 break
     return EpisodeResults(success=success, steps=steps, actions=actions, moves=moves)
-
-
-def _search_plans(policy, starts, goals, max_steps: int, beam_width: int) -> torch.Tensor:
-    """``(N, max_steps)`` actions of each pair's policy-search plan, -1 after it (or for none)."""
-    table = torch.full((starts.shape[0], max_steps), -1, dtype=torch.int64)
-    for i, (start, goal) in enumerate(zip(starts, goals)):
-        try:
-            found = policy_search(policy, start, goal, beam_width=beam_width, max_depth=max_steps)
-        except PathNotFoundError:
-            continue
-        table[i, : len(found)] = torch.as_tensor(found, dtype=torch.int64)
-    return table
 
 
 def replay_states(start, actions, invalid_action: str = "raise") -> torch.Tensor:

@@ -173,7 +173,7 @@ def evaluate(cfg: DictConfig, default_out_dir: Path | None = None) -> dict:
             "planner": c["planner"],
             "device": device,
             "threads": torch.get_num_threads(),
-            "confidence_intervals": "ci95_t: Student-t over the per-round success rates; "
+            "confidence_intervals": "ci95_t: Student-t over the per-round success rates, cut to [0, 1]; "
                                     "ci95_wilson: Wilson score over all rounds x goals episodes",
         },
         **result,

@@ -10,26 +10,40 @@ __all__ = ["wilson_interval", "t_interval", "mean", "std", "summarise_mode"]
 
 
 def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
-    """Wilson score interval for a binomial proportion (all episodes pooled)."""
+    """Wilson score interval for a binomial proportion (all episodes pooled): always inside
+    ``[0, 1]``, ``0`` exactly at no successes and ``1`` exactly at all (the normal-approximation
+    interval ``p ± z·se`` leaves ``[0, 1]`` near the bounds, and is empty at them)."""
     if trials <= 0:
         return (float("nan"), float("nan"))
+    if not 0 <= successes <= trials:
+        raise ValueError(f"successes must be in [0, trials={trials}], got {successes}")
     z = float(scipy.stats.norm.ppf(0.5 + confidence / 2))
     p = successes / trials
     denominator = 1 + z * z / trials
     centre = (p + z * z / (2 * trials)) / denominator
     half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    low = 0.0 if successes == 0 else max(0.0, centre - half)
+    high = 1.0 if successes == trials else min(1.0, centre + half)
+    return (low, high)
 
 
-def t_interval(values, confidence: float = 0.95) -> tuple[float, float] | None:
-    """Student-t interval for the mean of per-round values (None for fewer than 2 rounds)."""
+def t_interval(values, confidence: float = 0.95, bounds: tuple[float, float] | None = None) -> tuple[float, float] | None:
+    """Student-t interval for the mean of per-round values (None for fewer than 2 rounds).
+
+    ``bounds``: the range the mean cannot leave, ``(0, 1)`` for a share such as the per-round
+    success rates; the interval is cut to it (``[0.996, 1.001]`` becomes ``[0.996, 1.0]``).
+    The cut keeps the coverage: a true mean inside the bounds lies in the cut interval exactly
+    when it lies in the whole one."""
     values = [float(v) for v in values]
     if len(values) < 2:
         return None
     mean = sum(values) / len(values)
     std = math.sqrt(sum((v - mean) ** 2 for v in values) / (len(values) - 1))
     half = float(scipy.stats.t.ppf(0.5 + confidence / 2, len(values) - 1)) * std / math.sqrt(len(values))
-    return (mean - half, mean + half)
+    low, high = mean - half, mean + half
+    if bounds is not None:
+        low, high = max(bounds[0], low), min(bounds[1], high)
+    return (low, high)
 
 
 def mean(values) -> float | None:
@@ -66,7 +80,7 @@ def summarise_mode(per_round: list[dict], rounds: list[dict], max_steps: int) ->
                 optimal_hits.append(result["moves"][i] == best)
             if info.get("lower_bound_moves") is not None:
                 bounds.append(info["lower_bound_moves"][i])
-    t_ci = t_interval(rates)
+    t_ci = t_interval(rates, bounds=(0.0, 1.0))  # a share: the interval stays in [0, 1]
     summary = {
         "round_success_rates": rates,
         "success_rate": {

@@ -34,7 +34,9 @@ from msrs_torchrl.lattice.moves import (
     valid_move_mask,
 )
 from msrs_torchrl.lattice.shapes import (
+    GOAL_SAMPLER_REGISTRY,
     GOAL_SAMPLERS,
+    START_SAMPLER_REGISTRY,
     START_SAMPLERS,
     line_configuration,
     random_configurations,
@@ -62,6 +64,8 @@ __all__ = [
     "assignment_distance",
     "GOAL_SAMPLERS",
     "START_SAMPLERS",
+    "GOAL_SAMPLER_REGISTRY",
+    "START_SAMPLER_REGISTRY",
     "origin_first",
     "sample_goals",
     "sample_starts",

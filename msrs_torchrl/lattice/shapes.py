@@ -10,25 +10,30 @@ import torch
 from msrs_torchrl.lattice.geometry import FACES, cell_keys, cells_of_keys
 from msrs_torchrl.lattice.uniform import uniform_shape_goals
 
-#: Goal distributions: the paper's random growth, uniform over every shape, or a mixture of the
-#: two (each goal from either with probability 1/2).
-GOAL_SAMPLERS = ("growth", "uniform", "mixed")
-#: Start distributions: the paper's line, random labelled configurations, or a mixture of the two.
-START_SAMPLERS = ("line", "random", "mixed")
+#: Goal distributions, name -> ``draw(num_modules, count, generator=, avoid=)``: the paper's
+#: random growth, uniform over every shape, or a mixture of the two (each goal from either with
+#: probability 1/2). A new distribution is one entry here (``env.goal_sampler=<name>``).
+GOAL_SAMPLER_REGISTRY: dict = {}
+#: Start distributions, name -> ``draw(num_modules, count, generator=)``: the paper's line,
+#: random labelled configurations, or a mixture of the two (``env.start=<name>``).
+START_SAMPLER_REGISTRY: dict = {}
 
 
 def sample_goals(
     sampler: str, num_modules: int, count: int, generator: torch.Generator | None = None, avoid=None
 ) -> torch.Tensor:
-    """``count`` goals from ``sampler`` (one of :data:`GOAL_SAMPLERS`), none matching ``avoid``."""
-    if sampler not in GOAL_SAMPLERS:
+    """``count`` goals from ``sampler`` (a name of :data:`GOAL_SAMPLER_REGISTRY`), none matching ``avoid``."""
+    if sampler not in GOAL_SAMPLER_REGISTRY:
         raise ValueError(f"goal sampler must be one of {GOAL_SAMPLERS}, got {sampler!r}")
-    if sampler == "mixed":  # both drawn for every row, one kept: batched, same draws every time
-        growth = random_growth_goals(num_modules, count, generator=generator, avoid=avoid)
-        uniform = uniform_shape_goals(num_modules, count, generator=generator, avoid=avoid)
-        return torch.where(_coin(count, generator)[:, None, None], growth, uniform)
-    draw = random_growth_goals if sampler == "growth" else uniform_shape_goals
-    return draw(num_modules, count, generator=generator, avoid=avoid)
+    return GOAL_SAMPLER_REGISTRY[sampler](num_modules, count, generator=generator, avoid=avoid)
+
+
+def mixed_goals(num_modules: int, count: int, generator: torch.Generator | None = None, avoid=None) -> torch.Tensor:
+    """Growth or uniform goals, 1/2 each: both drawn for every row and one kept (batched, the
+    same draws every time)."""
+    growth = random_growth_goals(num_modules, count, generator=generator, avoid=avoid)
+    uniform = uniform_shape_goals(num_modules, count, generator=generator, avoid=avoid)
+    return torch.where(_coin(count, generator)[:, None, None], growth, uniform)
 
 
 def _coin(count: int, generator: torch.Generator | None) -> torch.Tensor:
@@ -39,14 +44,21 @@ def _coin(count: int, generator: torch.Generator | None) -> torch.Tensor:
 def sample_starts(
     sampler: str, num_modules: int, count: int, generator: torch.Generator | None = None
 ) -> torch.Tensor:
-    """``count`` start configurations from ``sampler`` (one of :data:`START_SAMPLERS`)."""
-    if sampler not in START_SAMPLERS:
+    """``count`` start configurations from ``sampler`` (a name of :data:`START_SAMPLER_REGISTRY`)."""
+    if sampler not in START_SAMPLER_REGISTRY:
         raise ValueError(f"start sampler must be one of {START_SAMPLERS}, got {sampler!r}")
-    if sampler == "line":
-        return line_configuration(num_modules).expand(count, -1, -1).clone()
+    return START_SAMPLER_REGISTRY[sampler](num_modules, count, generator=generator)
+
+
+def line_starts(num_modules: int, count: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """``count`` copies of the paper's line (``generator`` unused: the same draws interface)."""
+    return line_configuration(num_modules).expand(count, -1, -1).clone()
+
+
+def mixed_starts(num_modules: int, count: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Random configurations, each replaced by the line with probability 1/2."""
     starts = random_configurations(num_modules, count, generator=generator)
-    if sampler == "mixed":
-        starts[_coin(count, generator)] = line_configuration(num_modules)
+    starts[_coin(count, generator)] = line_configuration(num_modules)
     return starts
 
 
@@ -129,3 +141,10 @@ def random_configurations(
 
 
 # --------------------------------------------------------------------------- validation
+
+
+GOAL_SAMPLER_REGISTRY.update(growth=random_growth_goals, uniform=uniform_shape_goals, mixed=mixed_goals)
+START_SAMPLER_REGISTRY.update(line=line_starts, random=random_configurations, mixed=mixed_starts)
+#: The names of the registered distributions (config choices).
+GOAL_SAMPLERS = tuple(GOAL_SAMPLER_REGISTRY)
+START_SAMPLERS = tuple(START_SAMPLER_REGISTRY)

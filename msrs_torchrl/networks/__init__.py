@@ -10,11 +10,14 @@ from msrs_torchrl.networks.factorised import ModuleFactorisedNet
 from msrs_torchrl.networks.heads import (
     NEG_INF,
     NETWORK_KINDS,
+    NETWORKS,
     actor_network,
     build_network,
     make_actor,
     make_qvalue,
+    network_class,
+    serves_any_module_count,
 )
 from msrs_torchrl.networks.mlp import GoalConditionedMLP, feature_size, goal_features
 
-__all__ = ["MaskedCategorical", "LOG_PROB_FLOOR", "SAMPLERS", "GoalConditionedMLP", "ModuleFactorisedNet", "NETWORK_KINDS", "build_network", "goal_features", "feature_size", "make_actor", "make_qvalue", "actor_network", "NEG_INF"]
+__all__ = ["MaskedCategorical", "LOG_PROB_FLOOR", "SAMPLERS", "GoalConditionedMLP", "ModuleFactorisedNet", "NETWORK_KINDS", "NETWORKS", "network_class", "serves_any_module_count", "build_network", "goal_features", "feature_size", "make_actor", "make_qvalue", "actor_network", "NEG_INF"]

@@ -128,6 +128,14 @@ class _Block(nn.Module):
 class ModuleFactorisedNet(nn.Module):
     """``(positions (*B, n, 3), desired_goal (*B, n, 3)) -> (*B, 48 n + 1)`` for any n."""
 
+    #: No weight depends on n: one checkpoint runs at every module count.
+    serves_any_module_count = True
+
+    @classmethod
+    def from_config(cls, num_modules: int, num_actions: int, network) -> ModuleFactorisedNet:
+        """The network a ``network`` config mapping describes (``width``, ``layers``, ``heads``)."""
+        return cls(int(network["width"]), int(network["layers"]), int(network["heads"]))
+
     def __init__(self, width: int = 128, layers: int = 2, heads: int = 4):
         super().__init__()
         self.module_in = nn.Linear(58, width)
@@ -145,3 +153,11 @@ class ModuleFactorisedNet(nn.Module):
         moves = self.move_head(x[:, :n]).flatten(1)  # (B, 48 n): module i's moves at i * 48 + k
         noop = self.noop_head(x.mean(1))
         return torch.cat([moves, noop], dim=-1).reshape(*batch_shape, -1)
+
+    @torch.no_grad()
+    def scale_output_(self, factor: float) -> ModuleFactorisedNet:
+        """Multiply every output by ``factor`` (the two heads' last layers), in place."""
+        for layer in (self.move_head[-1], self.noop_head[-1]):
+            layer.weight.mul_(factor)
+            layer.bias.mul_(factor)
+        return self

@@ -12,10 +12,15 @@ from msrs_torchrl.networks.distributions import MaskedCategorical
 from msrs_torchrl.networks.factorised import ModuleFactorisedNet
 from msrs_torchrl.networks.mlp import GoalConditionedMLP
 
-__all__ = ["make_actor", "make_qvalue", "build_network", "actor_network", "NETWORK_KINDS", "NEG_INF"]
+__all__ = ["make_actor", "make_qvalue", "build_network", "network_class", "actor_network", "serves_any_module_count",
+           "NETWORKS", "NETWORK_KINDS", "NEG_INF"]
 
-#: ``network.kind``: the paper's MLP over flat features, or the module-factorised encoder.
-NETWORK_KINDS = ("mlp", "factorised")
+#: ``network.kind`` -> network class: the paper's MLP over flat features, or the
+#: module-factorised encoder. A class builds itself from a config (``from_config``) and says
+#: whether its weights serve every module count (``serves_any_module_count``); a new kind is
+#: one entry here, its class, and its settings in the ``network`` config.
+NETWORKS: dict[str, type[nn.Module]] = {"mlp": GoalConditionedMLP, "factorised": ModuleFactorisedNet}
+NETWORK_KINDS = tuple(NETWORKS)
 
 #: Logit given to masked actions before normalisation. With ``-inf``, ``DiscreteSACLoss`` in
 #: torchrl 0.14 returns NaN actor and alpha losses (0 * -inf); -1e9 keeps every loss finite and
@@ -26,15 +31,19 @@ NEG_INF = -1e9
 def build_network(num_modules: int, num_actions: int, network) -> nn.Module:
     """The network a ``network`` config (a mapping: ``kind`` and its settings) describes; keys
     missing from checkpoints written before they existed take their first defaults."""
-    kind = network.get("kind", "mlp")
-    if kind not in NETWORK_KINDS:
+    return network_class(network.get("kind", "mlp")).from_config(num_modules, num_actions, network)
+
+
+def network_class(kind: str) -> type[nn.Module]:
+    """The class registered as ``network.kind=kind`` in :data:`NETWORKS`."""
+    if kind not in NETWORKS:
         raise ValueError(f"network.kind must be one of {NETWORK_KINDS}, got {kind!r}")
-    if kind == "factorised":
-        return ModuleFactorisedNet(int(network["width"]), int(network["layers"]), int(network["heads"]))
-    return GoalConditionedMLP(
-        num_modules, num_actions, tuple(int(h) for h in network["hidden_sizes"]),
-        bool(network["layer_norm"]), str(network["inputs"]),
-    )
+    return NETWORKS[kind]
+
+
+def serves_any_module_count(kind: str) -> bool:
+    """Whether a network of this kind runs at module counts other than its training one."""
+    return bool(network_class(kind).serves_any_module_count)
 
 
 def actor_network(actor: ProbabilisticActor) -> nn.Module:

@@ -41,6 +41,15 @@ def feature_size(num_modules: int, inputs: str = "absolute") -> int:
 class GoalConditionedMLP(nn.Module):
     """MLP from ``(positions, desired_goal)`` to one value per action (logits or Q-values)."""
 
+    #: Its input and output sizes depend on n: a checkpoint serves the module count it was trained at.
+    serves_any_module_count = False
+
+    @classmethod
+    def from_config(cls, num_modules: int, num_actions: int, network) -> GoalConditionedMLP:
+        """The network a ``network`` config mapping describes (``hidden_sizes``, ``layer_norm``, ``inputs``)."""
+        return cls(num_modules, num_actions, tuple(int(h) for h in network["hidden_sizes"]),
+                   bool(network["layer_norm"]), str(network["inputs"]))
+
     def __init__(
         self,
         num_modules: int,
@@ -64,3 +73,10 @@ class GoalConditionedMLP(nn.Module):
 
     def forward(self, positions: torch.Tensor, desired_goal: torch.Tensor) -> torch.Tensor:
         return self.net(goal_features(positions, desired_goal, self.inputs))
+
+    @torch.no_grad()
+    def scale_output_(self, factor: float) -> GoalConditionedMLP:
+        """Multiply every output by ``factor`` (the last layer's weights and bias), in place."""
+        self.net[-1].weight.mul_(factor)
+        self.net[-1].bias.mul_(factor)
+        return self

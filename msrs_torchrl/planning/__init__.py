@@ -1,7 +1,9 @@
 """Planning on the lattice.
 
-* :func:`plan` -- one entry point: ``method="exact"``, ``"search"``, ``"rollout"`` or
-  ``"auto"`` (policy search, then the exact planner: never fails on a reachable goal);
+* :func:`plan` -- one entry point: ``method="auto"`` (the default: policy search, then the
+  exact planner: never fails on a reachable goal), ``"exact"``, ``"search"`` or ``"rollout"``;
+  without a policy it uses the shipped model :mod:`msrs_torchrl.pretrained` names for n;
+  :func:`plan_with_details` also says what produced the plan;
 * :mod:`.exact` -- :func:`shortest_path`, the exact planner (bidirectional BFS over cell sets),
   the baseline for trained policies and the source of demonstrations;
 * :mod:`.search` -- :func:`policy_search`, beam search guided by a trained policy;
@@ -9,7 +11,9 @@
   without revisiting configurations;
 * :mod:`.states` -- :func:`configuration_hash`, batched identities of configurations;
 * :mod:`.bounds` -- :func:`moves_lower_bound`, a lower bound on plan lengths where exact search
-  cannot finish.
+  cannot finish;
+* :mod:`.inputs` -- the checks every method shares (coordinates, the policy's module count);
+* :mod:`.command` -- what ``plan.py`` does: read a start and a goal, plan, write the plan.
 """
 
 from msrs_torchrl.planning.bounds import moves_lower_bound
@@ -21,13 +25,15 @@ from msrs_torchrl.planning.exact import (
     shortest_path_length,
     shortest_path_lengths,
 )
-from msrs_torchrl.planning.planner import METHODS, plan
+from msrs_torchrl.planning.planner import METHODS, PlanResult, plan, plan_with_details
 from msrs_torchrl.planning.rollout import loop_free_actions, policy_rollout
 from msrs_torchrl.planning.search import policy_search
 from msrs_torchrl.planning.states import configuration_hash
 
 __all__ = [
     "plan",
+    "plan_with_details",
+    "PlanResult",
     "METHODS",
     "PathNotFoundError",
     "BFSResult",

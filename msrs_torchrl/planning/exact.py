@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 import torch
 
 from msrs_torchrl import lattice
+from msrs_torchrl.planning.inputs import as_coordinates
 
 __all__ = [
     "PathNotFoundError",
@@ -246,7 +247,7 @@ def _root(positions: torch.Tensor, encoder: _Encoder) -> _Level:
 
 
 def _check_start(start) -> torch.Tensor:
-    tensor = torch.as_tensor(start) if not isinstance(start, torch.Tensor) else start
+    tensor = as_coordinates(start, "start")
     if tensor.dim() != 2 or tensor.shape[-1] != 3 or tensor.shape[0] < 1:
         raise ValueError(
             f"start must be one configuration of shape (n, 3), got shape {tuple(tensor.shape)}"
@@ -255,7 +256,7 @@ def _check_start(start) -> torch.Tensor:
 
 
 def _check_goal(goal, n: int, name: str = "goal") -> torch.Tensor:
-    goal = lattice.validate_configurations(goal, n, name, require_module0_at_origin=False).cpu()
+    goal = lattice.validate_configurations(as_coordinates(goal, name), n, name, require_module0_at_origin=False).cpu()
     if goal.dim() != 2:
         raise ValueError(
             f"{name} must be one configuration of shape ({n}, 3), got shape {tuple(goal.shape)}"
@@ -392,7 +393,7 @@ class BFSResult:
     def distances(self, goals) -> torch.Tensor:
         """Moves from the start to each goal ``(G, n, 3)`` or ``(n, 3)``; -1 if not reached."""
         goals = lattice.validate_configurations(
-            goals, self.n, "goals", require_module0_at_origin=False
+            as_coordinates(goals, "goals"), self.n, "goals", require_module0_at_origin=False
         ).cpu()
         single = goals.dim() == 2
         goals = goals.reshape(-1, self.n, 3)
@@ -464,7 +465,7 @@ def shortest_path_lengths(
     start = _check_start(start)
     n = start.shape[0]
     goals = lattice.validate_configurations(
-        goals, n, "goals", require_module0_at_origin=False
+        as_coordinates(goals, "goals"), n, "goals", require_module0_at_origin=False
     ).cpu()
     if goals.dim() != 3:
         raise ValueError(f"goals must have shape (G, {n}, 3), got {tuple(goals.shape)}")

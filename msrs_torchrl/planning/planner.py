@@ -1,62 +1,172 @@
-"""One entry point for every planning method: exact search, policy-guided search, policy
-rollout, and ``auto``, which chains them so that it never fails on a reachable goal."""
+"""One entry point for every planning method: exact search (A*), certified bounded-suboptimal
+search, policy-guided search, policy rollout, and ``auto``, which chains them; every plan
+comes with a :class:`~msrs_torchrl.planning.astar.Certificate` (its length against a proven
+lower bound on the optimum)."""
 
 from __future__ import annotations
 
-from msrs_torchrl.planning.exact import PathNotFoundError, shortest_path
+import time
+from dataclasses import dataclass
+
+from msrs_torchrl.planning.astar import Certificate, astar_search
+from msrs_torchrl.planning.bounds import moves_lower_bound
+from msrs_torchrl.planning.exact import PathNotFoundError
 from msrs_torchrl.planning.rollout import policy_rollout
-from msrs_torchrl.planning.search import policy_search
+from msrs_torchrl.planning.search import _check_single, policy_search
 
-__all__ = ["plan", "METHODS"]
+__all__ = ["plan", "plan_with_details", "PlanResult", "METHODS"]
 
-#: ``exact``: the optimal plan (breadth-first search); ``search``: policy-guided beam search;
-#: ``rollout``: one loop-free greedy episode of the policy; ``auto``: policy search with
-#: widening beams, then the exact planner.
-METHODS = ("exact", "search", "rollout", "auto")
+#: ``exact``: the optimal plan (A*); ``bounded``: a plan within ``weight`` (1.1) times the
+#: optimum, certified (focal search); ``search``: policy-guided beam search; ``rollout``: one
+#: loop-free greedy episode of the policy; ``auto``: policy search with widening beams, then
+#: bounded search, then A*, each within ``time_limit`` seconds.
+METHODS = ("exact", "bounded", "search", "rollout", "auto")
 
 
-def _auto(start, goal, policy, beam_widths=(512, 4096), max_depth: int = 64, exact: bool = True) -> list[int]:
-    """Policy search at each of ``beam_widths`` in turn, then (``exact=True``) the exact
-    planner: the learned planner's speed where it succeeds, the exact planner's guarantee
-    where it does not (at 10 modules and more that last step may take minutes)."""
+@dataclass
+class PlanResult:
+    """What :func:`plan_with_details` found: ``actions`` (global action indices), ``method``
+    (the one asked for), ``used`` (what produced the plan: ``"exact"``, ``"search (beam 512)"``,
+    ``"rollout"``), ``optimal`` (True when the exact planner made it), ``model`` (the shipped
+    model's file when the registry chose the policy, else None) and ``seconds`` (planning time,
+    loading the policy not included)."""
+
+    actions: list[int]
+    method: str
+    used: str
+    optimal: bool
+    model: str | None = None
+    seconds: float = 0.0
+    certificate: Certificate | None = None
+
+
+def _heuristic_search(start, goal, weight: float, time_limit: float | None, max_nodes: int | None = None):
+    """A* (``weight=1``) or focal search: ``(actions, certificate)``."""
+    budgets = {"time_limit": time_limit} if max_nodes is None else {"time_limit": time_limit, "max_nodes": max_nodes}
+    result = astar_search(start, goal, weight, **budgets)
+    return result.actions, result.certificate
+
+
+def _auto(start, goal, policy, beam_widths=(512, 4096), max_depth: int = 64, exact: bool = True,
+          weight: float = 1.1, time_limit: float | None = 120.0) -> tuple[list[int], str, Certificate | None]:
+    """Policy search at each of ``beam_widths`` in turn, then (``exact=True``) focal search
+    within ``weight`` x the optimum, then A*, each of the last two within ``time_limit``
+    seconds: the learned planner's speed where it succeeds, a certified plan where it does
+    not, and a clear error past the last."""
     if isinstance(beam_widths, int) or not beam_widths:
         raise ValueError(f"beam_widths must be a non-empty sequence of ints, got {beam_widths!r}")
     for width in beam_widths:
         try:
-            return policy_search(policy, start, goal, beam_width=width, max_depth=max_depth)
+            return policy_search(policy, start, goal, beam_width=width, max_depth=max_depth), f"search (beam {width})", None
         except PathNotFoundError:
             continue
-    if exact:
-        return shortest_path(start, goal)
+    if not exact:
+        raise PathNotFoundError(
+            f"policy search found no plan within {max_depth} moves at beam widths {list(beam_widths)}; "
+            "allow exact=True (certified search as the last resort) or a wider beam"
+        )
+    reached = []
+    for w, used in ((weight, f"bounded (w = {weight:g})"), (1.0, "exact")):
+        try:
+            actions, certificate = _heuristic_search(start, goal, w, time_limit)
+            return actions, used, certificate
+        except PathNotFoundError as err:
+            reached.append(f"{used}: {err}")
     raise PathNotFoundError(
-        f"policy search found no plan within {max_depth} moves at beam widths {list(beam_widths)}; "
-        "allow exact=True (the exact planner as the last resort) or a wider beam"
+        f"no plan: policy search within {max_depth} moves at beam widths {list(beam_widths)}, then "
+        + "; then ".join(reached)
     )
 
 
-def plan(start, goal, method: str = "exact", policy=None, **options) -> list[int]:
+def _registry_policy(start, goal, protocol: str | None):
+    """The shipped model the registry names for ``start``'s module count (``protocol=None``:
+    ``paper`` from the paper's line, else ``general``, each falling back to the other)."""
+    from msrs_torchrl.pretrained import _cached_policy, best_model, protocol_for_start
+
+    start = _check_single(start, None, "start", origin=True)  # bad input first, then the model
+    n = start.shape[0]
+    _check_single(goal, n, "goal", origin=False)
+    if protocol is None:
+        preferred = protocol_for_start(start)
+        fallback = "general" if preferred == "paper" else "paper"
+        try:
+            best_model(n, preferred)
+            protocol = preferred
+        except ValueError:
+            try:
+                best_model(n, fallback)
+                protocol = fallback
+            except ValueError:
+                best_model(n, preferred)  # raises, naming the sizes served
+    policy = _cached_policy(n, protocol, "cpu")
+    return policy, policy.pretrained.file
+
+
+def plan_with_details(start, goal, method: str = "auto", policy=None, protocol: str | None = None, **options) -> PlanResult:
+    """:func:`plan`, with what produced the plan (:class:`PlanResult`)."""
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    model = None
+    if method in ("exact", "bounded"):
+        policy = None
+    elif policy is None:
+        policy, model = _registry_policy(start, goal, protocol)
+    began = time.perf_counter()
+    certificate = None
+    if method == "exact":
+        unknown = set(options) - {"time_limit", "max_nodes", "max_depth"}
+        if unknown:
+            raise ValueError(f"method='exact' takes the options time_limit, max_nodes and max_depth, got {sorted(unknown)}")
+        actions, certificate = _heuristic_search(start, goal, 1.0, options.get("time_limit"), options.get("max_nodes"))
+        if options.get("max_depth") is not None and len(actions) > options["max_depth"]:
+            raise PathNotFoundError(f"the goal is more than max_depth={options['max_depth']} moves away (the shortest plan has {len(actions)})")
+        used = "exact"
+    elif method == "bounded":
+        unknown = set(options) - {"weight", "time_limit", "max_nodes"}
+        if unknown:
+            raise ValueError(f"method='bounded' takes the options weight, time_limit and max_nodes, got {sorted(unknown)}")
+        weight = options.get("weight", 1.1)
+        actions, certificate = _heuristic_search(start, goal, weight, options.get("time_limit"), options.get("max_nodes"))
+        used = f"bounded (w = {weight:g})"
+    elif method == "search":
+        actions, used = policy_search(policy, start, goal, **options), f"search (beam {options.get('beam_width', 64)})"
+    elif method == "auto":
+        actions, used, certificate = _auto(start, goal, policy, **options)
+    else:
+        actions, used = policy_rollout(policy, start, goal, **{"max_steps": 64, **options}), "rollout"
+    seconds = time.perf_counter() - began
+    if certificate is None:  # a learned plan: its length against the lower bound on the optimum
+        start_t = _check_single(start, None, "start", origin=True)
+        bound = int(moves_lower_bound(start_t, _check_single(goal, start_t.shape[0], "goal", origin=False)))
+        certificate = Certificate.of(len(actions), bound)
+    return PlanResult(actions, method, used, used == "exact", model, seconds, certificate)
+
+
+def plan(start, goal, method: str = "auto", policy=None, protocol: str | None = None, **options) -> list[int]:
     """A valid list of global actions from ``start (n, 3)`` (module 0 at the origin) to
     ``goal`` (n cells containing the origin), by ``method``:
 
-    * ``"exact"``: :func:`shortest_path` (options: ``max_depth``);
+    * ``"auto"`` (the default): policy search with ``policy`` at each of
+      ``beam_widths=(512, 4096)`` (up to ``max_depth=64`` moves), then, unless ``exact=False``,
+      focal search within ``weight=1.1`` x the optimum, then A*, each within
+      ``time_limit=120`` seconds;
+    * ``"exact"``: an optimal plan by A* (:func:`~msrs_torchrl.planning.astar.astar_search`;
+      options: ``time_limit``, ``max_nodes``, ``max_depth``; up to 13 modules);
+    * ``"bounded"``: a plan within ``weight=1.1`` x the optimum, certified (focal search;
+      options: ``weight``, ``time_limit``, ``max_nodes``);
     * ``"search"``: :func:`policy_search` with ``policy`` (options: ``beam_width=64``,
       ``max_depth=64``);
     * ``"rollout"``: :func:`policy_rollout` with ``policy`` (options: ``max_steps=64``,
-      ``loop_free=True``);
-    * ``"auto"``: policy search with ``policy`` at each of ``beam_widths=(512, 4096)`` (up to
-      ``max_depth=64`` moves), then, unless ``exact=False``, :func:`shortest_path`.
+      ``loop_free=True``).
 
-    Raises ``ValueError`` for bad input and :class:`~msrs_torchrl.planning.PathNotFoundError`
-    when the method finds no plan within its budget.
+    Without a ``policy`` the policy methods use the shipped model that
+    :mod:`msrs_torchrl.pretrained` names for n modules under ``protocol`` (``"paper"`` or
+    ``"general"``; None: ``"paper"`` from the paper's line, else ``"general"``, each falling back
+    to the other), loaded once per process.
+
+    Raises ``ValueError`` for bad input (a disconnected, overlapping or wrongly sized start or
+    goal, non-numeric coordinates, a policy for another module count, no shipped model for n)
+    and :class:`~msrs_torchrl.planning.PathNotFoundError` when the method finds no plan within
+    its budget.
     """
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if method == "exact":
-        return shortest_path(start, goal, **options)
-    if policy is None:
-        raise ValueError(f"method={method!r} needs a policy (e.g. msrs_torchrl.load_policy('pretrained/modules6.pt'))")
-    if method == "search":
-        return policy_search(policy, start, goal, **options)
-    if method == "auto":
-        return _auto(start, goal, policy, **options)
-    return policy_rollout(policy, start, goal, **{"max_steps": 64, **options})
+    return plan_with_details(start, goal, method, policy, protocol, **options).actions

@@ -7,6 +7,7 @@ import torch
 
 from msrs_torchrl import lattice
 from msrs_torchrl.planning.exact import PathNotFoundError
+from msrs_torchrl.planning.inputs import check_policy_modules
 from msrs_torchrl.planning.search import _check_single, policy_log_probs
 from msrs_torchrl.planning.states import configuration_hash
 
@@ -43,6 +44,7 @@ def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True) 
         raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
     current = _check_single(start, None, "start", origin=True)[None]
     goal = _check_single(goal, current.shape[1], "goal", origin=False)
+    check_policy_modules(policy, current.shape[1])
     visited = configuration_hash(current)[:, None]
     plan: list[int] = []
     for _ in range(max_steps):

@@ -16,6 +16,12 @@ from tensordict import TensorDict
 
 from msrs_torchrl import lattice
 from msrs_torchrl.planning.exact import PathNotFoundError
+from msrs_torchrl.planning.inputs import (
+    as_coordinates,
+    check_policy_modules,
+    module_count_message,
+    policy_module_count,
+)
 from msrs_torchrl.planning.states import configuration_hash
 
 __all__ = ["policy_search", "policy_log_probs"]
@@ -29,7 +35,16 @@ def policy_log_probs(policy, positions: torch.Tensor, goal: torch.Tensor, mask: 
         {"positions": positions, "desired_goal": goal.expand_as(positions), "action_mask": mask},
         batch_size=positions.shape[:1],
     )
-    return policy.get_dist(td).logits.float()
+    n = positions.shape[-2]
+    try:
+        logits = policy.get_dist(td).logits.float()
+    except RuntimeError as err:  # e.g. "mat1 and mat2 shapes cannot be multiplied" (an MLP)
+        if "shape" not in str(err) and "size" not in str(err):
+            raise
+        raise ValueError(module_count_message(policy_module_count(policy), n)) from err
+    if logits.shape[-1] != mask.shape[-1]:
+        raise ValueError(module_count_message(policy_module_count(policy), n))
+    return logits
 
 
 def _best_per_state(hashes: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:
@@ -57,6 +72,7 @@ def policy_search(policy, start, goal, beam_width: int = 64, max_depth: int = 64
     start = _check_single(start, None, "start", origin=True)
     n = start.shape[0]
     goal = _check_single(goal, n, "goal", origin=False)
+    check_policy_modules(policy, n)
     if bool(lattice.matches_goal(start, goal)):
         return []
     num_moves = lattice.num_actions(n) - 1  # the no-op never leads anywhere new
@@ -101,7 +117,7 @@ def _trace(parents: list[torch.Tensor], moves: list[torch.Tensor], index: int) -
 
 
 def _check_single(value, n: int | None, name: str, origin: bool) -> torch.Tensor:
-    tensor = torch.as_tensor(value)
+    tensor = as_coordinates(value, name)
     if tensor.dim() != 2 or tensor.shape[-1] != 3:
         raise ValueError(f"{name} must be one configuration of shape (n, 3), got shape {tuple(tensor.shape)}")
     count = tensor.shape[0] if n is None else n

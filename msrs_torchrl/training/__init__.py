@@ -5,10 +5,12 @@
 * :mod:`.demonstrations` -- exact-planner play as a TensorDict policy, and behaviour cloning;
 * :mod:`.factories` -- environment, networks, loss, buffers, optimisers, collector from a config;
 * :mod:`.update` -- :class:`SACUpdate`, one gradient step;
+* :mod:`.assembly` -- :func:`build_training`, the parts of a run from its config, assembled once;
 * :mod:`.loggers` -- TorchRL loggers that resume without duplicate epochs;
 * :mod:`.loop` -- :func:`train`, a whole run in-process.
 """
 
+from msrs_torchrl.training.assembly import Training, build_training
 from msrs_torchrl.training.buffers import ROW_KEY, UNSTORED_KEYS, make_her_replay_buffer, tag_rows
 from msrs_torchrl.training.demonstrations import (
     PlannerPolicy,
@@ -33,6 +35,8 @@ from msrs_torchrl.training.loop import final_check, train, training_stats
 from msrs_torchrl.training.update import SACUpdate
 
 __all__ = [
+    "build_training",
+    "Training",
     "HindsightRelabel",
     "STRATEGIES",
     "make_her_replay_buffer",

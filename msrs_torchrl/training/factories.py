@@ -20,7 +20,7 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.objectives import SoftUpdate
 
 from msrs_torchrl.config import demo_batch_size
-from msrs_torchrl.envs import MSRSEnv, invalid_action_mode
+from msrs_torchrl.envs import GoalReward, MSRSEnv, invalid_action_mode
 from msrs_torchrl.networks import build_network, make_actor, make_qvalue
 from msrs_torchrl.training.buffers import ROW_KEY, make_her_replay_buffer, tag_rows
 from msrs_torchrl.training.demonstrations import collect_demonstrations
@@ -51,9 +51,7 @@ def make_env(cfg: DictConfig, num_envs: int, seed: int, device: str = "cpu") -> 
         goal_sampler=e.goal_sampler,
         start=e.start,
         episodes_per_goal=e.episodes_per_goal,
-        distance_scale=e.distance_scale,
-        success_reward=e.success_reward,
-        noop_reward=e.noop_reward,
+        reward=GoalReward.from_config(e),
         # Without the mask the agent may pick forbidden moves: they do nothing and cost
         # the no-op reward (the paper's ablation).
         invalid_action=invalid_action_mode(cfg.mask.enabled),

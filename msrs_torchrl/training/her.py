@@ -33,6 +33,7 @@ How the pieces fit (torchrl 0.14, checked in ``tests/test_her.py``):
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -117,6 +118,13 @@ class HindsightRelabel(Transform):
     segment, the episode's last step only when the segment reaches it. Padded slices
     (``SliceSampler(pad_output=True)``) are not supported: the padding repeats the last step,
     which would be drawn as a goal more often.
+
+    **Samplers.** The goals come from the steps beside each transition in the batch, so the
+    buffer must sample slices of trajectories (a ``SliceSampler``, or whole trajectories of a
+    storage of ``[T]`` rows). Under a sampler of single transitions (``RandomSampler``) every
+    relabelled goal would be the transition's own next achieved goal; the first relabelled
+    batch in which most transitions stand alone (episode ends aside) raises a ``UserWarning``
+    saying so, once per transform.
 
     **When to prefer torchrl's** :class:`~torchrl.data.HERReplayBuffer`. It draws goals over the
     whole stored episode, found from done flags in storage order; it ignores trajectory ids and
@@ -216,6 +224,7 @@ class HindsightRelabel(Transform):
         self.step_key = None if step_key is None else unravel_key(step_key)
         self.index_key = None if index_key is None else unravel_key(index_key)
         self.generator = generator
+        self._sampler_checked = False  # the first relabelled batch is checked for slices
 
     # -- replay-buffer interface ------------------------------------------------------------
 
@@ -244,6 +253,9 @@ class HindsightRelabel(Transform):
         if idx.numel() == 0:
             return tensordict
         seg_start, seg_end = self._segments(flat, tensordict.shape[-1], next_ag)
+        if not self._sampler_checked:
+            self._sampler_checked = True
+            self._warn_without_slices(flat, seg_start, seg_end)
         src = self._goal_steps(idx, seg_start[idx], seg_end[idx])
 
         new_goal = next_ag[src].to(goal.dtype)
@@ -348,6 +360,33 @@ class HindsightRelabel(Transform):
         seg_start = torch.where(start, arange, 0).cummax(0).values
         seg_end = torch.where(end, arange, n).flip(0).cummin(0).values.flip(0)
         return seg_start, seg_end
+
+    #: Above this share of transitions alone in their segment, the batch is not made of slices.
+    ALONE_SHARE = 0.5
+
+    def _warn_without_slices(self, flat: TensorDictBase, seg_start: torch.Tensor, seg_end: torch.Tensor) -> None:
+        """Warn (once, from the first relabelled batch) when most sampled transitions have no
+        other step of their trajectory beside them: a sampler of single transitions (torchrl's
+        ``RandomSampler``) rather than of slices, under which every relabelled goal is the
+        transition's own next achieved goal whatever the strategy. Transitions that end an
+        episode are alone by right and not counted."""
+        n = flat.shape[0]
+        if n < 2:
+            return
+        alone = seg_start == seg_end
+        done = flat.get(self.done_key, None)
+        if done is not None:
+            alone &= ~_rows(done, n).any(-1)
+        share = float(alone.float().mean())
+        if share > self.ALONE_SHARE:
+            warnings.warn(
+                f"HindsightRelabel: {share:.0%} of the sampled transitions have no other step of their "
+                f"trajectory in the batch, so strategy={self.strategy!r} can only relabel them with their own "
+                "next achieved goal: sample slices of trajectories, with a SliceSampler "
+                "(make_her_replay_buffer builds one), not single transitions (RandomSampler)",
+                UserWarning,
+                stacklevel=3,
+            )
 
     def _goal_steps(self, idx: torch.Tensor, first: torch.Tensor, last: torch.Tensor) -> torch.Tensor:
         """Flat index ``t'`` whose next achieved goal relabels each row of ``idx``."""

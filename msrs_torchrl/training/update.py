@@ -22,7 +22,11 @@ class SACUpdate:
 
     The critics step every time; the actor and alpha every ``actor_update_every``-th step of
     an epoch (the published code's delayed policy update), and the target critics are
-    soft-updated every ``target_update_every``-th actor update. ``bc_weight > 0`` adds the
+    soft-updated every ``target_update_every``-th actor update. ``actor_warmup_steps``: the
+    actor and alpha stay fixed for the first this many gradient steps of a run (critics
+    only, the targets following them as if the actor had stepped), so that critics that start
+    from nothing under a transferred actor (``network.init_from`` a policy file) learn its
+    values before they steer it. ``bc_weight > 0`` adds the
     actor's negative log-likelihood of the actions in the last ``demo_rows`` rows of the
     batch (the demonstrations) on actor steps. ``bf16``: forward passes under bfloat16
     autocast (``optim.bf16``). Returns the loss tensordict (the actor's
@@ -37,6 +41,7 @@ class SACUpdate:
         counters: Counters,
         actor_update_every: int = 2,
         target_update_every: int = 3,
+        actor_warmup_steps: int = 0,
         max_grad_norm: float = 0.0,
         bc_actor=None,
         bc_weight: float = 0.0,
@@ -50,6 +55,7 @@ class SACUpdate:
         self.counters = counters
         self.actor_update_every = actor_update_every
         self.target_update_every = target_update_every
+        self.actor_warmup_steps = actor_warmup_steps
         self.max_grad_norm = max_grad_norm
         self.bc_actor = bc_actor
         self.bc_weight = bc_weight
@@ -58,7 +64,9 @@ class SACUpdate:
         self.device_type = device_type
 
     def __call__(self, batch: TensorDictBase, step: int) -> TensorDictBase:
-        update_actor = step % self.actor_update_every == 0
+        actor_slot = step % self.actor_update_every == 0
+        warming_up = self.counters.gradient_steps < self.actor_warmup_steps
+        update_actor = actor_slot and not warming_up
         # bf16: the forward passes under autocast (matmuls in bfloat16, reductions and
         # softmaxes in float32, as autocast decides); weights, gradients and Adam stay float32.
         with torch.autocast(self.device_type, dtype=torch.bfloat16, enabled=self.bf16):
@@ -82,5 +90,9 @@ class SACUpdate:
             self.optimizers["alpha"].step()
             self.counters.actor_updates += 1
             if self.counters.actor_updates % self.target_update_every == 0:
+                self.target_updater.step()
+        elif actor_slot:  # warm-up: the targets keep the pace they would have with the actor
+            slots = self.counters.gradient_steps // self.actor_update_every
+            if slots % self.target_update_every == 0:
                 self.target_updater.step()
         return losses

@@ -1,7 +1,7 @@
 """Policy-guided search against its beam width: success, moves / optimum and time per plan.
 
-    python benchmarks/search_beam.py                     # pretrained/modules6.pt, 200 general pairs
-    python benchmarks/search_beam.py --checkpoint pretrained/modules4.pt --pairs 500 --widths 4 16 64
+    python experiments/search_beam.py                     # pretrained/mlp6_paper.pt, 200 general pairs
+    python experiments/search_beam.py --checkpoint pretrained/mlp4_paper.pt --pairs 500 --widths 4 16 64
 
 Draws random connected starts and uniform goals (the general protocol; start != goal), plans
 each pair with ``msrs_torchrl.planning.policy_search`` at every ``--widths`` (at most
@@ -28,7 +28,7 @@ from msrs_torchrl.planning import PathNotFoundError, policy_search, shortest_pat
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--checkpoint", default="pretrained/modules6.pt")
+    parser.add_argument("--checkpoint", default="pretrained/mlp6_paper.pt")
     parser.add_argument("--pairs", type=int, default=200)
     parser.add_argument("--widths", nargs="+", type=int, default=[1, 4, 16, 64, 256, 1024])
     parser.add_argument("--max-depth", type=int, default=25)

@@ -1,8 +1,8 @@
 """The README's results table, from training run directories and their evaluations; or a
 whole Hydra multirun sweep as one table.
 
-    python benchmarks/results_table.py RUN_DIR:EVAL_DIR [RUN_DIR:EVAL_DIR ...]
-    python benchmarks/results_table.py --sweep multirun/2026-12-13/12-00-00 [--eval rounds=5 ...]
+    python experiments/results_table.py RUN_DIR:EVAL_DIR [RUN_DIR:EVAL_DIR ...]
+    python experiments/results_table.py --sweep multirun/2026-12-13/12-00-00 [--eval rounds=5 ...]
 
 ``--sweep DIR``: evaluates every finished run of the sweep that has no
 ``evaluation/evaluation.json`` yet (``evaluate.py``'s code; ``--eval`` passes its overrides,
@@ -95,11 +95,21 @@ def main() -> None:
         return
     if not args.pairs:
         parser.error("give RUN_DIR:EVAL_DIR pairs or --sweep DIR")
+    pairs = []
+    for pair in args.pairs:  # every pair checked before the table starts: bad input is one line
+        run_dir, sep, eval_dir = pair.partition(":")
+        if not sep or not run_dir or not eval_dir or ":" in eval_dir:
+            parser.exit(2, f"error: {pair}: give RUN_DIR:EVAL_DIR, a train.py run directory and the "
+                           "out_dir of its evaluation, joined by ':'\n")
+        for folder, name, what in ((run_dir, "results.json", "a finished train.py run"),
+                                   (eval_dir, "evaluation.json", "an evaluate.py out_dir")):
+            if not (Path(folder) / name).is_file():
+                parser.exit(2, f"error: {pair}: {folder} has no {name} (not {what})\n")
+        pairs.append((Path(run_dir), Path(eval_dir)))
     print("| modules | setting | seed | success, sampled | success, greedy | mean moves sampled / greedy vs optimal | training wall time | env steps | gradient steps | paper (sampled) |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    for pair in args.pairs:
-        run_dir, eval_dir = pair.split(":")
-        print(row(Path(run_dir), Path(eval_dir)))
+    for run_dir, eval_dir in pairs:
+        print(row(run_dir, eval_dir))
 
 
 if __name__ == "__main__":

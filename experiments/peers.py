@@ -3,9 +3,9 @@ views, against this project's pipeline, for the same wall-clock budget on the sa
 judged by the same evaluation code on the same fresh goals.
 
     pip install -e ".[peers]"
-    python benchmarks/peers.py --modules 4 --budget-min 10
-    python benchmarks/peers.py --modules 6 --budget-min 10 --methods ours maskable_ppo
-    python benchmarks/peers.py --modules 4 --budget-min 2 --points 2 --goals 200   # a quick look
+    python experiments/peers.py --modules 4 --budget-min 10
+    python experiments/peers.py --modules 6 --budget-min 10 --methods ours maskable_ppo
+    python experiments/peers.py --modules 4 --budget-min 2 --points 2 --goals 200   # a quick look
 
 Every method trains on 1 torch thread from scratch, on the paper's task (from the line to
 random-growth goals; ``--protocol general``: random starts to uniform goals), with the
@@ -40,6 +40,7 @@ import torch
 from torchrl.envs.utils import ExplorationType, exploration_type
 
 from msrs_torchrl.config import PROTOCOLS, compose_config, validate_config
+from msrs_torchrl.config.cli import existing_file, module_preset
 from msrs_torchrl.evaluation import draw_pairs, run_episodes
 from msrs_torchrl.figures.style import plt, save_figure
 from msrs_torchrl.training import train
@@ -222,7 +223,7 @@ def first_reaching(curve: list[dict], target: float) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--modules", type=int, default=4)
+    parser.add_argument("--modules", type=module_preset, default=4, help="a preset of conf/modules/")
     parser.add_argument("--budget-min", type=float, default=10.0, help="training wall time per method (minutes)")
     parser.add_argument("--points", type=int, default=5, help="evaluations along the budget")
     parser.add_argument("--goals", type=int, default=1000, help="fresh start/goal pairs of every evaluation")
@@ -230,7 +231,7 @@ def main() -> None:
     parser.add_argument("--protocol", choices=tuple(PROTOCOLS), default="paper")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
-    parser.add_argument("--replot", type=Path, metavar="JSON", help="redraw the figure of an earlier run's JSON and exit")
+    parser.add_argument("--replot", type=existing_file, metavar="JSON", help="redraw the figure of an earlier run's JSON and exit")
     args = parser.parse_args()
     if args.replot is not None:
         saved = json.loads(args.replot.read_text())

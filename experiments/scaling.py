@@ -1,7 +1,7 @@
 """Exact planning against learned planning by module count: time per plan, success, moves.
 
-    python benchmarks/scaling.py --modules 4 6 8 9 10 --goals 20 --time-limit 30 \
-        --checkpoint 4=pretrained/modules4.pt 6=pretrained/modules6.pt 8=pretrained/modules8.pt
+    python experiments/scaling.py --modules 4 6 8 9 10 --goals 20 --time-limit 30 \
+        --checkpoint 4=pretrained/mlp4_paper.pt 6=pretrained/mlp6_paper.pt 8=pretrained/mlp8_paper.pt
 
 For each n: ``--goals`` random-growth goals from the line (the paper's protocol, seeded). The
 exact planner (``msrs_torchrl.planning.shortest_path``, bidirectional BFS) plans each in a
@@ -31,6 +31,7 @@ import torch
 
 from msrs_torchrl import lattice
 from msrs_torchrl.checkpoint import load_policy
+from msrs_torchrl.config.cli import existing_file
 from msrs_torchrl.envs import default_max_steps
 from msrs_torchrl.evaluation import replay_states
 from msrs_torchrl.figures.style import plt, save_figure
@@ -113,7 +114,7 @@ def main() -> None:
     parser.add_argument("--label", default="", help="appended to the learned methods' names, e.g. the checkpoint's")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "figures")
-    parser.add_argument("--replot", type=Path, nargs="+", metavar="JSON",
+    parser.add_argument("--replot", type=existing_file, nargs="+", metavar="JSON",
                         help="redraw the figure from scaling.json files (a later file's rows replace an earlier one's "
                              "for the same n and method) into --out, nothing else")
     args = parser.parse_args()
@@ -139,6 +140,8 @@ def main() -> None:
         n, _, path = item.partition("=")
         if not n.isdigit() or not path:
             parser.error(f"--checkpoint takes N=PATH, got {item!r}")
+        if not Path(path).is_file():
+            parser.error(f"--checkpoint {item}: no such file {path}")
         checkpoints[int(n)] = load_policy(path, num_modules=int(n))
 
     exact = ExactPlanner(args.time_limit)

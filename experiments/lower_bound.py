@@ -1,6 +1,6 @@
 """How tight ``planning.moves_lower_bound`` is where the optimum is known, per module count and protocol.
 
-    python benchmarks/lower_bound.py --modules 4 6 8 --pairs 200 100 100
+    python experiments/lower_bound.py --modules 4 6 8 --pairs 200 100 100
 
 For each n: ``--pairs`` pairs of the paper's protocol (the line to random-growth goals) and of
 the general one (random connected starts to uniform goals), the exact planner's optimum and

@@ -1,0 +1,92 @@
+"""Evaluation modes: how a policy picks each step's action in :func:`run_episodes`, by name.
+
+A mode is a class built once per batch of episodes, ``Mode(policy, starts, goals, max_steps,
+beam_width, device)``, with ``exploration`` (the TorchRL exploration type its policy calls
+run under), ``actions(td, t)`` (the actions of step ``t`` for the observation ``td``) and
+``observe(td)`` (called with each step's result). A new mode is a class and one entry of
+:data:`EVAL_MODES`; ``evaluate.py``'s ``modes=[...]`` and the schema take their names from it.
+"""
+
+from __future__ import annotations
+
+import torch
+from torchrl.envs.utils import ExplorationType
+
+from msrs_torchrl import lattice
+from msrs_torchrl.planning.exact import PathNotFoundError
+from msrs_torchrl.planning.rollout import loop_free_actions
+from msrs_torchrl.planning.search import policy_log_probs, policy_search
+from msrs_torchrl.planning.states import configuration_hash
+
+__all__ = ["EVAL_MODES", "MODES", "PolicyMode", "SampledMode", "GreedyMode", "LoopFreeMode", "SearchMode"]
+
+
+class PolicyMode:
+    """The policy's own action, under :attr:`exploration`."""
+
+    exploration = ExplorationType.DETERMINISTIC
+
+    def __init__(self, policy, starts: torch.Tensor, goals: torch.Tensor, max_steps: int, beam_width: int, device: str):
+        self.policy = policy
+        self.device = device
+
+    def actions(self, td, t: int) -> torch.Tensor:
+        return self.policy(td.to(self.device)).to("cpu")["action"]
+
+    def observe(self, td) -> None:
+        pass
+
+
+class SampledMode(PolicyMode):
+    """Actions drawn from the policy (the paper's test)."""
+
+    exploration = ExplorationType.RANDOM
+
+
+class GreedyMode(PolicyMode):
+    """The most probable valid action."""
+
+
+class LoopFreeMode(PolicyMode):
+    """The most probable valid action that leads to a configuration not yet visited in the
+    episode: a greedy policy that loops never escapes, this one does."""
+
+    def __init__(self, policy, starts, goals, max_steps, beam_width, device):
+        super().__init__(policy, starts, goals, max_steps, beam_width, device)
+        self.visited = configuration_hash(starts)[:, None]
+
+    def actions(self, td, t: int) -> torch.Tensor:
+        log_probs = policy_log_probs(self.policy, td["positions"].to(self.device), td["desired_goal"].to(self.device),
+                                     td["action_mask"].to(self.device)).cpu()
+        return loop_free_actions(log_probs, td["action_mask"], td["positions"], self.visited)
+
+    def observe(self, td) -> None:
+        self.visited = torch.cat([self.visited, configuration_hash(td["positions"])[:, None]], dim=1)
+
+
+class SearchMode(PolicyMode):
+    """The plan of :func:`~msrs_torchrl.planning.policy_search` (``beam_width``, at most
+    ``max_steps`` moves), found once per pair and played move by move (the no-op after it, or
+    for a pair it found none for)."""
+
+    def __init__(self, policy, starts, goals, max_steps, beam_width, device):
+        super().__init__(policy, starts, goals, max_steps, beam_width, device)
+        self.plans = torch.full((starts.shape[0], max_steps), -1, dtype=torch.int64)
+        for i, (start, goal) in enumerate(zip(starts, goals)):
+            try:
+                found = policy_search(policy, start, goal, beam_width=beam_width, max_depth=max_steps)
+            except PathNotFoundError:
+                continue
+            self.plans[i, : len(found)] = torch.as_tensor(found, dtype=torch.int64)
+        self.noop = lattice.noop_action(starts.shape[-2])
+
+    def actions(self, td, t: int) -> torch.Tensor:
+        return torch.where(self.plans[:, t] >= 0, self.plans[:, t], self.noop)
+
+
+#: Evaluation mode name -> class.
+EVAL_MODES: dict[str, type[PolicyMode]] = {
+    "sampled": SampledMode, "greedy": GreedyMode, "loop_free": LoopFreeMode, "search": SearchMode,
+}
+#: The names of :data:`EVAL_MODES` (config choices).
+MODES = tuple(EVAL_MODES)
