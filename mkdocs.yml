@@ -44,5 +44,6 @@ nav:
   - Evaluation and the exact planner: evaluation.md
   - Performance: performance.md
   - Bad input: bad-input.md
+  - Scripts: scripts.md
   - Architecture: architecture.md
   - The pivoting cube model: spec/pivoting-cube-model.md

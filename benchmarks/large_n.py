@@ -26,6 +26,7 @@ import torch
 from torchrl.envs import ActionMask, TransformedEnv
 
 from msrs_torchrl import MSRSEnv, load_policy
+from msrs_torchrl.envs import default_max_steps
 from msrs_torchrl.lattice import line_configuration
 from msrs_torchrl.lattice.shapes import random_configurations, random_growth_goals
 from msrs_torchrl.networks import actor_network
@@ -98,7 +99,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", default="pretrained/factorised10_paper.pt", help="a module-factorised policy")
     parser.add_argument("--search-goals", type=int, default=3)
     parser.add_argument("--beam", type=int, default=64)
-    parser.add_argument("--max-depth", type=int, default=0, help="0: 3 moves per module")
+    parser.add_argument("--max-depth", type=int, default=0, help="0: the horizon of msrs_torchrl.envs.default_max_steps(n)")
     parser.add_argument("--out", type=Path, default=None, help="also write the rows as JSON")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -113,7 +114,7 @@ def main() -> None:
         row["network_ms_collect_batch"] = network_ms(network, n, args.batch)
         row["network_ms_train_batch"] = network_ms(network, n, args.train_batch)
         if args.search_goals:
-            row.update(search_rows(policy, n, args.search_goals, args.beam, args.max_depth or 3 * n))
+            row.update(search_rows(policy, n, args.search_goals, args.beam, args.max_depth or default_max_steps(n)))
         rows.append(row)
         ratio = row.get("search_moves_over_bound_mean")
         print(f"{n} | {row['env_steps_per_s']:,.0f} | {row['growth_goals_ms_per_1000']:.1f} | "

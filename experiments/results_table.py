@@ -59,9 +59,13 @@ def row(run_dir: Path, eval_dir: Path) -> str:
 
     opt = evaluation["summary"]["greedy"]["optimality"]
     opt_s = evaluation["summary"]["sampled"]["optimality"]
+
+    def moves(o, key: str) -> str:  # None: no success in that mode (or no exact planner)
+        return "–" if o is None else f"{o[key]:.2f}"
+
     return (
         f"| {n} | {setting} | {cfg['seed']} | {rate('sampled')} | {rate('greedy')} | "
-        f"{opt_s['mean_moves']:.2f} / {opt['mean_moves']:.2f} vs {opt['mean_optimal']:.2f} | "
+        f"{moves(opt_s, 'mean_moves')} / {moves(opt, 'mean_moves')} vs {moves(opt, 'mean_optimal')} | "
         f"{results['train_wall_time_s'] / 60:.1f} min | {results['frames'] / 1e6:.2f} M | "
         f"{results['gradient_steps']:,} | {PAPER.get(n, '–')} |"
     )

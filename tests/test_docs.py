@@ -167,3 +167,38 @@ def test_docs_site_builds_strictly(tmp_path):
         cwd=ROOT, capture_output=True, text=True, env={**os.environ, "NO_MKDOCS_2_WARNING": "1"},
     )
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def _default_rows(page: Path):
+    """``(keys, defaults)`` of a page's ``| `key` | `default` | ... |`` table rows."""
+    for line in page.read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) >= 3 and cells[0].startswith("`") and cells[1].startswith("`"):
+            keys = re.findall(r"`([^`]+)`", cells[0])
+            defaults = re.findall(r"`([^`]+)`", cells[1])
+            if len(keys) == len(defaults):
+                yield from zip(keys, defaults, strict=True)
+
+
+def test_defaults_quoted_in_the_planning_page_are_the_config_files():
+    """The option table of ``docs/planning.md`` quotes ``conf/plan.yaml``'s values."""
+    import yaml
+
+    values = yaml.safe_load((ROOT / "conf" / "plan.yaml").read_text())
+    rows = list(_default_rows(ROOT / "docs" / "planning.md"))
+    assert len(rows) >= 10
+    for key, default in rows:
+        assert key in values, f"docs/planning.md documents {key}, which conf/plan.yaml lacks"
+        assert yaml.safe_load(default) == values[key], f"{key}: the page says {default}, conf/plan.yaml {values[key]!r}"
+
+
+def test_search_defaults_quoted_in_the_docs_are_the_code():
+    """Beam widths and depths the planning page quotes are the functions' own defaults."""
+    import inspect
+
+    from msrs_torchrl.planning import policy_search
+
+    text = (ROOT / "docs" / "planning.md").read_text()
+    defaults = inspect.signature(policy_search).parameters
+    assert f"`beam_width={defaults['beam_width'].default}`" in text
+    assert f"`max_depth={defaults['max_depth'].default}`" in text
