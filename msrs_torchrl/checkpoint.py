@@ -232,7 +232,9 @@ def critics_from_actor(loss, network: torch.nn.Module) -> None:
     policy never took at random, and the first actor updates follow them: a 10-module policy
     continued at 14 modules with fresh critics fell from 88% to 0% training success within
     two epochs of actor updates (``loss.actor_warmup_steps=800`` of critic-only steps before
-    did not prevent it).
+    did not prevent it). Critics started this way did not prevent it either (with 400
+    warm-up steps; at ``optim.actor_lr=1e-4`` it only came slower): that stage still wants a
+    training checkpoint with trained critics.
     """
     scaled = copy.deepcopy(network).scale_output_(float(loss.log_alpha.detach().exp()))
     values = scaled.state_dict()

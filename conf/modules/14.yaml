@@ -1,7 +1,11 @@
 # @package _global_
 # 14 modules: the first stage past 10 of the curriculum over n with the module-factorised
-# network. Start it from a 10-module run or pretrained/factorised10_paper.pt:
-# network.init_from=pretrained/factorised10_paper.pt. Horizon: line -> growth goals need at least 40.6
+# network. Start it from a 10-module run's training checkpoint (actor and critics):
+# network.init_from=<10-module run>/checkpoints/last.pt. Started from the policy file
+# pretrained/factorised10_paper.pt (no critics) it has collapsed once the actor updates, with
+# fresh critics, with critics from the actor's logits and with optim.actor_lr=1e-4 alike
+# (training success 92% -> 0-73% within 10 epochs): not a working recipe yet.
+# Horizon: line -> growth goals need at least 40.6
 # moves on average at 14 modules (46 at most, 200 goals, moves_lower_bound), so 80 steps give
 # about 1.7x the longest bound, as 45 steps do at 10 modules (25 at most there).
 # Only what differs from conf/config.yaml.
