@@ -8,6 +8,8 @@ import numbers
 
 import torch
 
+from msrs_torchrl.networks import serves_any_module_count
+
 __all__ = ["as_coordinates", "policy_module_count", "check_policy_modules", "module_count_message"]
 
 _INTEGER_DTYPES = (torch.int8, torch.int16, torch.int32, torch.int64, torch.uint8)
@@ -78,8 +80,8 @@ def _serves_any_module_count(policy) -> bool:
         return bool(network.serves_any_module_count)
     config = getattr(policy, "config", None)
     try:
-        return config["network"].get("kind") == "factorised"
-    except (KeyError, TypeError, AttributeError):
+        return serves_any_module_count(config["network"].get("kind", "mlp"))
+    except (KeyError, TypeError, AttributeError, ValueError):
         return False
 
 
