@@ -106,16 +106,17 @@ def main() -> None:
     parser.add_argument("--modules", nargs="+", type=int, default=[4, 6], help="presets with a pretrained policy")
     parser.add_argument("--repeats", type=int, default=50)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--no-compile", action="store_true", help="leave out the compile=true row (its warm-up is slow)")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, medians of {args.repeats} (ms)")
     print(f"{'preset':>6} {'batch':>6} {'what':<34} {'previous':>9} {'today':>9} {'ratio':>6}")
     for n in args.modules:
-        bench_preset(n, args.repeats)
+        bench_preset(n, args.repeats, compiled=not args.no_compile)
 
 
-def bench_preset(n: int, repeats: int) -> None:
+def bench_preset(n: int, repeats: int, compiled: bool = True) -> None:
     """Print the rows of one preset."""
     cfg = compose_config("config", [f"modules={n}"])
     torch.manual_seed(0)
@@ -181,10 +182,11 @@ def bench_preset(n: int, repeats: int) -> None:
         bf16_update(buffer.sample(), step[0])
         step[0] += 1
 
-    began = time.perf_counter()
-    for _ in range(2 * cfg.loss.actor_update_every):  # both kinds of step, compiled once each
-        compiled_step()
-    print(f"{n:>6} {cfg.buffer.batch_size:>6} {'compile=true warm-up (s)':<34} {'':>9} {time.perf_counter() - began:>9.2f}")
+    if compiled:
+        began = time.perf_counter()
+        for _ in range(2 * cfg.loss.actor_update_every):  # both kinds of step, compiled once each
+            compiled_step()
+        print(f"{n:>6} {cfg.buffer.batch_size:>6} {'compile=true warm-up (s)':<34} {'':>9} {time.perf_counter() - began:>9.2f}")
 
     products = matrix_products(new_step)
     with torch.no_grad():
@@ -247,6 +249,8 @@ def bench_preset(n: int, repeats: int) -> None:
         # two steps' products per call: halved below
         ("  today vs its matrix products alone", lambda: (new_step(), new_step()), products_only, mean),
     ]
+    if not compiled:
+        rows = [row for row in rows if "compile" not in row[0]]
     repeats = repeats + repeats % 2
     for name, old, new, reduce in rows:
         before, after = time_pair_ms(old, new, repeats, reduce, warmup=4)

@@ -83,10 +83,12 @@ checkpoint:
   every_min: 5            # also after the first epoch that ends this many minutes after the last checkpoint (0: by epochs only)
   save_buffer: false      # also save the replay buffer (large) so a resume keeps it (and continues exactly)
 
-demos:                    # demonstrations from the exact planner (off by default: the paper has none)
+demos:                    # demonstrations from a planner (off by default: the paper has none)
   rows: 0                 # planner-played environments of max_steps steps, kept in their own buffer
   batch_fraction: 0.25    # share of every batch drawn from the demonstrations (whole slices)
   bc_weight: 0.0          # weight of a behaviour-cloning term on demonstrated actions in the actor loss
+  planner: exact          # exact: shortest plans (to 9-10 modules); search: beam search with network.init_from's policy (any n)
+  beam_width: 64          # search: beam width (a failed search retries once at 4x)
 
 eval:
   goals: 200              # fresh goals for the greedy and sampled evaluation at the end of training

@@ -1,4 +1,5 @@
-"""Exact-planner demonstrations: the planner policy, their collection and behaviour cloning."""
+"""Planner demonstrations (exact or policy search): the planner policy, their collection and
+behaviour cloning."""
 
 from __future__ import annotations
 
@@ -76,6 +77,21 @@ def test_planner_policy_plays_the_noop_at_the_goal():
     assert int(policy(td)["action"]) == lattice.noop_action(n)
 
 
+def test_a_planner_that_finds_nothing_is_asked_once_per_episode():
+    """A failed plan (say, a search that ran out of depth) gives no-ops until the episode
+    ends, not one replanning per step."""
+    calls = []
+
+    def nothing(starts, goals):
+        calls.append(len(starts))
+        return [[] for _ in starts]
+
+    env = make_env(demo_config(), 2, seed=0)
+    data = collect_demonstrations(env, 16, planner=nothing)
+    assert (data["action"] == lattice.noop_action(4)).all()
+    assert calls == [2]  # both environments at once, once: each row is one 16-step episode
+
+
 def test_behaviour_cloning_raises_the_likelihood_of_the_planner_actions():
     n = 4
     env = make_env(demo_config(n), 8, seed=1)
@@ -113,6 +129,9 @@ def test_demo_buffer_holds_every_row_and_samples_whole_slices():
         ({"rows": 4, "batch_fraction": 1.0}, "demos.batch_fraction"),
         ({"rows": 4, "batch_fraction": 0.01}, "demos.batch_fraction"),  # rounds to no slice
         ({"rows": 4, "bc_weight": -0.5}, "demos.bc_weight"),
+        ({"rows": 4, "planner": "search"}, "demos.planner"),  # no network.init_from to search with
+        ({"rows": 4, "planner": "greedy"}, "demos.planner"),
+        ({"rows": 4, "planner": "search", "beam_width": 0}, "demos.beam_width"),
     ],
 )
 def test_bad_demo_settings_fail_with_the_key_named(demos, message):
@@ -121,6 +140,41 @@ def test_bad_demo_settings_fail_with_the_key_named(demos, message):
         cfg.demos[key] = value
     with pytest.raises(ConfigError, match=message):
         validate_config(cfg)
+
+
+def test_search_demonstrations_play_valid_searched_plans_to_their_goals():
+    """demos.planner=search: beam search with the init_from policy. Every demonstrated move is
+    legal, and every whole episode ends at its goal in exactly as many moves as a fresh
+    search's plan, never fewer than the lower bound on the optimum."""
+    from msrs_torchrl.checkpoint import load_policy
+    from msrs_torchrl.planning import moves_lower_bound, policy_search
+    from msrs_torchrl.pretrained import pretrained_path
+
+    n, steps, rows = 6, 25, 3
+    cfg = demo_config(n=n, max_steps=steps, rows=rows, planner="search", beam_width=16)
+    cfg.network.kind = "factorised"
+    cfg.network.init_from = str(pretrained_path("factorised6_general.pt"))
+    validate_config(cfg)
+    buffer, stats = make_demo_buffer(cfg, MSRSEnv(num_modules=n).reward_function(), seed=1)
+    assert stats["demo_frames"] == rows * steps and stats["demo_episodes"] >= rows
+    assert stats["demo_success_rate"] == 1.0
+    data = buffer.storage[:].reshape(rows, steps)  # as stored (no relabelling), row after row
+    legal = lattice.valid_action_mask(data["positions"]).gather(-1, data["action"][..., None]).squeeze(-1)
+    assert legal.all(), "a demonstrated move is illegal"
+    assert (lattice.apply_actions(data["positions"], data["action"]) == data["next", "positions"]).all()
+    guide = load_policy(cfg.network.init_from, num_modules=n)
+    done, traj = data["next", "done"].squeeze(-1), data["collector", "traj_ids"]
+    checked = 0
+    for row in range(rows):
+        for tid in traj[row].unique():
+            at = (traj[row] == tid).nonzero().squeeze(-1)
+            if not bool(done[row, at[-1]]):
+                continue  # cut off by the end of the row
+            start, goal = data["positions"][row, at[0]], data["desired_goal"][row, at[0]]
+            assert len(at) >= int(moves_lower_bound(start, goal))
+            assert len(at) == len(policy_search(guide, start, goal, beam_width=16, max_depth=steps))
+            checked += 1
+    assert checked == int(done.sum()) >= rows
 
 
 def test_demo_batch_size_is_whole_slices():

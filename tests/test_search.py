@@ -18,6 +18,7 @@ from msrs_torchrl.planning import (
     plan,
     policy_rollout,
     policy_search,
+    policy_search_batch,
     shortest_path,
 )
 
@@ -74,6 +75,58 @@ def test_search_plans_are_valid_move_by_move_and_reach_the_goal():
     for start, goal in zip(starts, goals):
         found = policy_search(policy, start, goal, beam_width=4096, max_depth=40)
         assert play_in_env(start, goal, found)
+
+
+def _one_at_a_time(policy, starts, goals, **options):
+    plans = []
+    for start, goal in zip(starts, goals, strict=True):
+        try:
+            plans.append(policy_search(policy, start, goal, **options))
+        except PathNotFoundError:
+            plans.append(None)
+    return plans
+
+
+def test_batched_search_gives_the_one_pair_plans():
+    """Same log-probabilities, same plans, ties included: exactly so for policies whose
+    outputs do not depend on the batch (a uniform and a stubborn one), including pairs that
+    find nothing (None) and a pair already at its goal ([])."""
+    starts, goals = pairs(5, 10, seed=11)
+    goals[3] = starts[3]  # already there
+    for module in (Uniform, Stubborn):
+        policy = policy_of(module, 5)
+        for width, depth in ((4, 3), (8, 12)):
+            batched = policy_search_batch(policy, starts, goals, beam_width=width, max_depth=depth, chunk=4)
+            assert batched == _one_at_a_time(policy, starts, goals, beam_width=width, max_depth=depth)
+            assert batched[3] == []
+    assert None in policy_search_batch(policy_of(Stubborn, 5), starts, goals, beam_width=1, max_depth=2)
+
+
+def test_batched_search_with_a_trained_policy_plans_validly_and_as_one_pair_does():
+    from msrs_torchrl.checkpoint import load_policy
+    from msrs_torchrl.pretrained import pretrained_path
+
+    policy = load_policy(pretrained_path("factorised6_general.pt"), num_modules=6)
+    starts, goals = pairs(6, 12, seed=2)
+    batched = policy_search_batch(policy, starts, goals, beam_width=16, max_depth=25)
+    single = _one_at_a_time(policy, starts, goals, beam_width=16, max_depth=25)
+    for start, goal, found in zip(starts, goals, batched, strict=True):
+        assert found is not None and play_in_env(start, goal, found)
+    # Batched network outputs may differ from one-pair outputs in the last bits.
+    assert sum(a == b for a, b in zip(batched, single, strict=True)) >= 10
+
+
+def test_batched_search_bad_input_is_one_clear_error():
+    policy = policy_of(Uniform, 4)
+    starts, goals = pairs(4, 3)
+    with pytest.raises(ValueError, match="starts and goals must both be"):
+        policy_search_batch(policy, starts, goals[:2])
+    with pytest.raises(ValueError, match="chunk must be an int >= 1"):
+        policy_search_batch(policy, starts, goals, chunk=0)
+    with pytest.raises(ValueError, match="disconnected|connected"):
+        bad = goals.clone()
+        bad[0, 1] = torch.tensor([5, 5, 5])
+        policy_search_batch(policy, starts, bad)
 
 
 def test_uniform_policy_and_a_wide_beam_give_the_exact_optimum():
@@ -178,6 +231,21 @@ def test_exhausted_budgets_and_missing_policy_are_clear_errors():
         plan(start, goal, "magic", policy=policy)
     with pytest.raises(ValueError, match="beam_width"):
         plan(start, goal, "search", policy=policy, beam_width=0)
+
+
+def test_above_the_certified_range_auto_and_exact_say_so_in_one_line():
+    """Past 13 modules (A*'s heuristic) ``auto`` ends after the policy search with a
+    PathNotFoundError naming that limit, and ``exact`` / ``bounded`` refuse in one line."""
+    n = 14
+    policy = policy_of(Stubborn, n)
+    start = lattice.line_configuration(n)
+    goal = lattice.random_growth_goals(n, 1, generator=torch.Generator().manual_seed(0), avoid=start[None])[0]
+    with pytest.raises(PathNotFoundError, match="certified search plans up to 13 modules"):
+        plan(start, goal, "auto", policy=policy, beam_widths=(1,), max_depth=2)
+    for method in ("exact", "bounded"):
+        with pytest.raises(ValueError, match=rf"method='{method}' plans up to 13 modules") as err:
+            plan(start, goal, method)
+        assert "\n" not in str(err.value)
 
 
 STRING_START = [["0", "0", "0"], ["0", "1", "0"], ["0", "2", "0"], ["0", "-1", "0"]]

@@ -17,8 +17,8 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
-from msrs_torchrl.lattice import GOAL_SAMPLERS, MAX_MODULES, START_SAMPLERS
 from msrs_torchrl.evaluation.modes import MODES as EVAL_MODE_NAMES
+from msrs_torchrl.lattice import GOAL_SAMPLERS, MAX_MODULES, START_SAMPLERS
 from msrs_torchrl.networks import NETWORK_KINDS
 
 __all__ = ["TrainConfig", "EvaluateConfig", "PlanConfig", "register_configs", "MODES", "PROTOCOLS", "PLAN_METHODS", "LOGGER_BACKENDS"]
@@ -166,11 +166,18 @@ class CheckpointConfig:
     save_buffer: bool = no_check()
 
 
+#: ``demos.planner`` choices: the exact planner (up to 9-10 modules) or policy-guided beam
+#: search with the policy of ``network.init_from`` (any module count the network serves).
+DEMO_PLANNERS = ("exact", "search")
+
+
 @dataclass
 class DemosConfig:
     rows: int = _key(lambda v: v >= 0, "must be >= 0 (0: no demonstrations)")
     batch_fraction: float = no_check()  # checked with the batch size, when demos are on
     bc_weight: float = at_least(0)
+    planner: str = one_of(DEMO_PLANNERS)
+    beam_width: int = at_least(1)
 
 
 @dataclass

@@ -62,6 +62,8 @@ def validate_config(cfg: DictConfig | TrainConfig) -> None:
     check(c.demos.bc_weight == 0 or c.demos.rows > 0, "demos.bc_weight",
           "behaviour cloning needs demonstrations: set demos.rows > 0")
     if c.demos.rows > 0:
+        check(c.demos.planner != "search" or bool(c.network.init_from), "demos.planner",
+              "search needs a policy to search with: set network.init_from")
         check(0 < c.demos.batch_fraction < 1, "demos.batch_fraction", "must be in (0, 1)")
         demo_batch = demo_batch_size(c.buffer.batch_size, c.buffer.slice_len, c.demos.batch_fraction)
         check(0 < demo_batch < c.buffer.batch_size, "demos.batch_fraction",

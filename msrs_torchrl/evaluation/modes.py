@@ -13,9 +13,8 @@ import torch
 from torchrl.envs.utils import ExplorationType
 
 from msrs_torchrl import lattice
-from msrs_torchrl.planning.exact import PathNotFoundError
 from msrs_torchrl.planning.rollout import loop_free_actions
-from msrs_torchrl.planning.search import policy_log_probs, policy_search
+from msrs_torchrl.planning.search import policy_log_probs, policy_search_batch
 from msrs_torchrl.planning.states import configuration_hash
 
 __all__ = ["EVAL_MODES", "MODES", "PolicyMode", "SampledMode", "GreedyMode", "LoopFreeMode", "SearchMode"]
@@ -66,18 +65,19 @@ class LoopFreeMode(PolicyMode):
 
 class SearchMode(PolicyMode):
     """The plan of :func:`~msrs_torchrl.planning.policy_search` (``beam_width``, at most
-    ``max_steps`` moves), found once per pair and played move by move (the no-op after it, or
+    ``max_steps`` moves; :func:`~msrs_torchrl.planning.policy_search_batch`, so many pairs
+    share each network call), found once per pair and played move by move (the no-op after it, or
     for a pair it found none for)."""
 
     def __init__(self, policy, starts, goals, max_steps, beam_width, device):
         super().__init__(policy, starts, goals, max_steps, beam_width, device)
         self.plans = torch.full((starts.shape[0], max_steps), -1, dtype=torch.int64)
-        for i, (start, goal) in enumerate(zip(starts, goals)):
-            try:
-                found = policy_search(policy, start, goal, beam_width=beam_width, max_depth=max_steps)
-            except PathNotFoundError:
-                continue
-            self.plans[i, : len(found)] = torch.as_tensor(found, dtype=torch.int64)
+        # Many pairs per network call, about 4,096 beam entries in all (memory stays bounded).
+        found = policy_search_batch(policy, starts, goals, beam_width=beam_width, max_depth=max_steps,
+                                    chunk=max(1, 4096 // beam_width))
+        for i, plan in enumerate(found):
+            if plan:
+                self.plans[i, : len(plan)] = torch.as_tensor(plan, dtype=torch.int64)
         self.noop = lattice.noop_action(starts.shape[-2])
 
     def actions(self, td, t: int) -> torch.Tensor:

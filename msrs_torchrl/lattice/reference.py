@@ -105,11 +105,18 @@ def cut_from_adjacency(adjacency: torch.Tensor) -> torch.Tensor:
     keep = 1.0 - torch.eye(n, device=adjacency.device)  # keep[i, j]: module j stays when i is removed
     # Row i of reach: modules reached from the root (module 0, or 1 when 0 is removed)
     # without passing through module i; n - 2 hops reach every module of a connected rest.
+    # Reach only grows, so a hop that adds nothing is a fixpoint: stop there (compact shapes
+    # need about their diameter in hops, 19 instead of 48 for grown shapes of 50 modules).
     reach = torch.zeros(B, n, n, device=adjacency.device)
     reach[:, 1:, 0] = 1.0
     reach[:, 0, 1] = 1.0
+    reached = reach.sum(dtype=torch.float64)
     for _ in range(n - 2):
         reach = (reach + reach @ adjacency).clamp_(max=1.0) * keep
+        now = reach.sum(dtype=torch.float64)  # a count of ones: exact
+        if bool(now == reached):
+            break
+        reached = now
     return (reach + (1.0 - keep)).amin(-1) == 0
 
 

@@ -6,7 +6,8 @@
   :func:`plan_with_details` also says what produced the plan;
 * :mod:`.exact` -- :func:`shortest_path`, the exact planner (bidirectional BFS over cell sets),
   the baseline for trained policies and the source of demonstrations;
-* :mod:`.search` -- :func:`policy_search`, beam search guided by a trained policy;
+* :mod:`.search` -- :func:`policy_search`, beam search guided by a trained policy (and
+  :func:`policy_search_batch`, many pairs at once);
 * :mod:`.rollout` -- :func:`policy_rollout` and :func:`loop_free_actions`, a policy run greedily
   without revisiting configurations;
 * :mod:`.states` -- :func:`configuration_hash`, batched identities of configurations;
@@ -27,7 +28,7 @@ from msrs_torchrl.planning.exact import (
 )
 from msrs_torchrl.planning.planner import METHODS, PlanResult, plan, plan_with_details
 from msrs_torchrl.planning.rollout import loop_free_actions, policy_rollout
-from msrs_torchrl.planning.search import policy_search
+from msrs_torchrl.planning.search import policy_search, policy_search_batch
 from msrs_torchrl.planning.states import configuration_hash
 
 __all__ = [
@@ -42,6 +43,7 @@ __all__ = [
     "shortest_path_lengths",
     "bfs_distances_from",
     "policy_search",
+    "policy_search_batch",
     "policy_rollout",
     "loop_free_actions",
     "configuration_hash",

@@ -107,6 +107,7 @@ from msrs_torchrl.planning.exact import (
 )
 
 __all__ = [
+    "ASTAR_MAX_MODULES",
     "AStarResult",
     "Certificate",
     "GoalBound",
@@ -116,6 +117,10 @@ __all__ = [
     "heuristic_lower_bounds",
     "weighted_astar_path",
 ]
+
+#: The largest module count A* and focal search plan for (their heuristic's exact subset
+#: programme covers the n - 1 modules other than module 0).
+ASTAR_MAX_MODULES = DP_MAX_MODULES + 1
 
 #: Default cap on stored nodes (about 70 bytes each at n = 10; see the module docstring).
 DEFAULT_MAX_NODES = 4_000_000
@@ -196,7 +201,7 @@ class GoalBound:
         self.n = n = goal.shape[0]
         self.k = k = n - 1
         if k > DP_MAX_MODULES:
-            raise ValueError(f"GoalBound supports up to {DP_MAX_MODULES + 1} modules, got {n}")
+            raise ValueError(f"GoalBound supports up to {ASTAR_MAX_MODULES} modules, got {n}")
         self.goal = goal
         self.goal_keys = _key(goal[1:])  # (k,)
         self.goal_sorted = goal[1:].T.sort(-1).values  # (3, k)

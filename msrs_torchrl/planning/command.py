@@ -300,7 +300,10 @@ def _write_outputs(plan: dict, cfg: dict) -> list[str]:
         written.append(str(path))
     title = f"Reconfiguration plan: {plan['modules']} modules, {plan['moves']} moves"
     if cfg.get("figure"):
-        from msrs_torchrl.figures.reconfiguration import animate_reconfiguration, plot_reconfiguration
+        from msrs_torchrl.figures.reconfiguration import (
+            animate_reconfiguration,
+            plot_reconfiguration,
+        )
 
         path = Path(str(cfg["figure"]))
         if path.suffix.lower() == ".gif":

@@ -8,7 +8,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from msrs_torchrl.planning.astar import Certificate, astar_search
+from msrs_torchrl.planning.astar import ASTAR_MAX_MODULES, Certificate, astar_search
 from msrs_torchrl.planning.bounds import moves_lower_bound
 from msrs_torchrl.planning.exact import PathNotFoundError
 from msrs_torchrl.planning.rollout import policy_rollout
@@ -42,6 +42,11 @@ class PlanResult:
 
 def _heuristic_search(start, goal, weight: float, time_limit: float | None, max_nodes: int | None = None):
     """A* (``weight=1``) or focal search: ``(actions, certificate)``."""
+    n = _check_single(start, None, "start", origin=True).shape[0]
+    if n > ASTAR_MAX_MODULES:
+        kind = "exact" if weight == 1 else "bounded"
+        raise ValueError(f"method={kind!r} plans up to {ASTAR_MAX_MODULES} modules (its heuristic's limit), got {n}; "
+                         "use method='search' or 'auto' with a policy")
     budgets = {"time_limit": time_limit} if max_nodes is None else {"time_limit": time_limit, "max_nodes": max_nodes}
     result = astar_search(start, goal, weight, **budgets)
     return result.actions, result.certificate
@@ -60,7 +65,13 @@ def _auto(start, goal, policy, beam_widths=(512, 4096), max_depth: int = 64, exa
             return policy_search(policy, start, goal, beam_width=width, max_depth=max_depth), f"search (beam {width})", None
         except PathNotFoundError:
             continue
-    if not exact:
+    n = _check_single(start, None, "start", origin=True).shape[0]
+    if not exact or n > ASTAR_MAX_MODULES:
+        if n > ASTAR_MAX_MODULES:
+            raise PathNotFoundError(
+                f"policy search found no plan within {max_depth} moves at beam widths {list(beam_widths)}, and "
+                f"certified search plans up to {ASTAR_MAX_MODULES} modules ({n} here): try a wider beam or a larger max_depth"
+            )
         raise PathNotFoundError(
             f"policy search found no plan within {max_depth} moves at beam widths {list(beam_widths)}; "
             "allow exact=True (certified search as the last resort) or a wider beam"

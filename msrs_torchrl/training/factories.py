@@ -23,7 +23,7 @@ from msrs_torchrl.config import demo_batch_size
 from msrs_torchrl.envs import GoalReward, MSRSEnv, invalid_action_mode
 from msrs_torchrl.networks import build_network, make_actor, make_qvalue
 from msrs_torchrl.training.buffers import ROW_KEY, make_her_replay_buffer, tag_rows
-from msrs_torchrl.training.demonstrations import collect_demonstrations
+from msrs_torchrl.training.demonstrations import collect_demonstrations, search_planner
 from msrs_torchrl.training.sac_loss import LeanDiscreteSACLoss
 
 __all__ = [
@@ -139,7 +139,8 @@ def make_buffer(
 
 
 def make_demo_buffer(cfg: DictConfig, reward_fn, seed: int) -> tuple[TensorDictReplayBuffer | None, dict]:
-    """A replay buffer filled with ``demos.rows`` rows of exact-planner play (None when off).
+    """A replay buffer filled with ``demos.rows`` rows of planner play (None when off): the
+    exact planner's, or (``demos.planner=search``) beam search with ``network.init_from``'s policy.
 
     The demonstrations are collected like the agent's own batches (a new goal for every
     episode, from the configured start), stored whole (they are never overwritten) and
@@ -151,8 +152,14 @@ def make_demo_buffer(cfg: DictConfig, reward_fn, seed: int) -> tuple[TensorDictR
     demo_cfg = cfg.copy()
     demo_cfg.env.episodes_per_goal = 1  # as many distinct goals as possible
     env = make_env(demo_cfg, rows, seed=seed)
+    planner = None  # shortest plans
+    if cfg.demos.planner == "search":  # beam search with the policy the run starts from
+        from msrs_torchrl.checkpoint import load_policy
+
+        guide = load_policy(cfg.network.init_from, device="cpu", num_modules=cfg.env.num_modules)
+        planner = search_planner(guide, cfg.demos.beam_width, max_depth=cfg.env.max_steps)
     start = time.perf_counter()
-    data = collect_demonstrations(env, cfg.env.max_steps)
+    data = collect_demonstrations(env, cfg.env.max_steps, planner=planner)
     seconds = time.perf_counter() - start
     env.close()
     frames = data.numel()

@@ -1,0 +1,176 @@
+"""The learned planner at 14 to 50 modules, where exact search cannot run: policy alone and
+policy search against the lower bound, per module count.
+
+    python experiments/large_n_planning.py --modules 14 20 30 50 --goals 100 --search-goals 20 \
+        --checkpoint pretrained/factorised10_paper.pt --out docs/results-data/large_n_planning.json
+    python experiments/large_n_planning.py --modules 20 --start random --goals 50 --search-goals 10
+    python experiments/large_n_planning.py --from-json a.json b.json --figure both.png   # table and figure only
+
+For each n, ``--goals`` fresh (start, goal) pairs (``--start`` line: the paper's line; random:
+grown shapes, relabelled; goals grown at random, seeded) and the horizon
+``msrs_torchrl.envs.default_max_steps(n)``:
+
+- *policy alone*: one batched episode per pair in ``MSRSEnv``, sampled and loop-free greedy
+  (``msrs_torchrl.evaluation.run_episodes``); time per plan is the batch's time over the pairs;
+- *policy search*: :func:`msrs_torchrl.planning.policy_search` on the first ``--search-goals``
+  pairs, one at a time (latency), at ``--beam`` (once more at 4x the width where that finds
+  nothing), at most the horizon of moves: success, time per plan (median, max);
+- moves are compared with ``planning.moves_lower_bound`` (a lower bound on the optimum, so
+  moves / bound is an upper bound on moves / optimum).
+
+A factorised policy serves any n (``--checkpoint``), so sizes it was not trained at are
+zero-shot. Prints a Markdown table; ``--out`` writes the rows as JSON and ``--figure`` (default:
+beside ``--out``) a log-scale figure of plan length and time per plan against n.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+from msrs_torchrl.checkpoint import load_policy
+from msrs_torchrl.config.cli import existing_file
+from msrs_torchrl.envs import default_max_steps
+from msrs_torchrl.evaluation import draw_pairs, run_episodes
+from msrs_torchrl.figures.style import plt, save_figure
+from msrs_torchrl.planning import PathNotFoundError, moves_lower_bound, policy_search
+
+
+def _mean(values):
+    return statistics.fmean(values) if values else None
+
+
+def policy_alone(policy, starts, goals, bounds, max_steps: int, mode: str, seed: int) -> dict:
+    began = time.perf_counter()
+    result = run_episodes(policy, starts, goals, max_steps, mode=mode, seed=seed)
+    seconds = time.perf_counter() - began
+    ok = result.success
+    ratios = (result.moves[ok].double() / bounds[ok].double()).tolist()
+    return {"success": float(ok.double().mean()), "moves_mean": _mean(result.moves[ok].double().tolist()),
+            "moves_over_bound": _mean(ratios), "s_per_plan": seconds / len(starts)}
+
+
+def search(policy, starts, goals, bounds, max_steps: int, beam: int) -> dict:
+    solved, ratios, moves, times = 0, [], [], []
+    for start, goal, bound in zip(starts, goals, bounds.tolist(), strict=True):
+        began = time.perf_counter()
+        plan = None
+        for width in (beam, 4 * beam):
+            try:
+                plan = policy_search(policy, start, goal, beam_width=width, max_depth=max_steps)
+                break
+            except PathNotFoundError:
+                continue
+        times.append(time.perf_counter() - began)
+        if plan is not None:
+            solved += 1
+            moves.append(len(plan))
+            ratios.append(len(plan) / bound)
+    return {"success": solved / len(starts), "pairs": len(starts), "moves_mean": _mean(moves),
+            "moves_over_bound": _mean(ratios), "s_median": statistics.median(times), "s_max": max(times)}
+
+
+def measure(policy_file: Path, n: int, goals: int, search_goals: int, beam: int, start: str, seed: int) -> dict:
+    policy = load_policy(policy_file, num_modules=n)
+    max_steps = default_max_steps(n)
+    starts, targets = draw_pairs(n, goals, torch.Generator().manual_seed(seed + n), start=start)
+    bounds = moves_lower_bound(starts, targets)
+    row = {"modules": n, "start": start, "pairs": goals, "max_steps": max_steps,
+           "bound_mean": float(bounds.double().mean()), "checkpoint": str(policy_file)}
+    for mode in ("sampled", "loop_free"):
+        row[mode] = policy_alone(policy, starts, targets, bounds, max_steps, mode, seed)
+    k = min(search_goals, goals)
+    row["search"] = search(policy, starts[:k], targets[:k], bounds[:k], max_steps, beam) if k else None
+    row["search_beam"] = beam
+    return row
+
+
+def _pct(value) -> str:
+    return "–" if value is None else f"{100 * value:.0f}%"
+
+
+def _ratio(value) -> str:
+    return "–" if value is None else f"{value:.3f}"
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| modules | start | bound (mean) | sampled | loop-free | moves / bound (loop-free) | policy s/plan "
+             "| search | search moves / bound | search s/plan (median, max) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        s = r["search"]
+        search_cols = ("–", "–", "–") if s is None else (
+            f"{_pct(s['success'])} of {s['pairs']}", _ratio(s["moves_over_bound"]), f"{s['s_median']:.2f}, {s['s_max']:.2f}")
+        lines.append(
+            f"| {r['modules']} | {r['start']} | {r['bound_mean']:.1f} | {_pct(r['sampled']['success'])} "
+            f"| {_pct(r['loop_free']['success'])} | {_ratio(r['loop_free']['moves_over_bound'])} "
+            f"| {r['loop_free']['s_per_plan']:.3f} | {' | '.join(search_cols)} |"
+        )
+    return "\n".join(lines)
+
+
+def figure(rows: list[dict], out: Path) -> Path:
+    ns = [r["modules"] for r in rows]
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
+    left.plot(ns, [r["bound_mean"] for r in rows], "k--", label="lower bound (mean)")
+    left.plot(ns, [r["loop_free"]["moves_mean"] for r in rows], "o-", label="policy alone, loop-free")
+    left.plot(ns, [r["search"]["moves_mean"] if r["search"] else None for r in rows], "s-", label="policy search")
+    left.set(xscale="log", yscale="log", xlabel="modules", ylabel="moves per plan (mean, solved)")
+    right.plot(ns, [r["loop_free"]["s_per_plan"] for r in rows], "o-", label="policy alone (batched)")
+    right.plot(ns, [r["search"]["s_median"] if r["search"] else None for r in rows], "s-", label="policy search (median)")
+    right.set(xscale="log", yscale="log", xlabel="modules", ylabel="seconds per plan")
+    for ax in (left, right):
+        ax.set_xticks(ns, [str(n) for n in ns])
+        ax.minorticks_off()
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"Learned planning from the {rows[0]['start']} start, {Path(rows[0]['checkpoint']).name}")
+    fig.tight_layout()
+    return save_figure(fig, out)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--modules", type=int, nargs="+", default=[14, 20, 30, 50])
+    parser.add_argument("--goals", type=int, default=100, help="pairs per module count for the policy alone")
+    parser.add_argument("--search-goals", type=int, default=20, help="of those, how many policy search plans (0: none)")
+    parser.add_argument("--beam", type=int, default=64)
+    parser.add_argument("--start", choices=("line", "random"), default="line")
+    parser.add_argument("--checkpoint", type=existing_file, default=Path("pretrained/factorised10_paper.pt"))
+    parser.add_argument("--seed", type=int, default=2024)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=None, help="write the rows as JSON")
+    parser.add_argument("--figure", type=Path, default=None, help="default: beside --out, .png")
+    parser.add_argument("--from-json", type=existing_file, nargs="+", default=None,
+                        help="measure nothing: the table and the figure of the rows in these files (earlier --out)")
+    args = parser.parse_args()
+    if min(args.modules) < 2 or args.goals < 1 or args.search_goals < 0 or args.beam < 1:
+        parser.error("need --modules >= 2, --goals >= 1, --search-goals >= 0 and --beam >= 1")
+    torch.set_num_threads(args.threads)
+    if args.from_json:
+        rows = sorted((row for path in args.from_json for row in json.loads(Path(path).read_text())),
+                      key=lambda row: row["modules"])
+        print(table(rows))
+        if args.figure:
+            print(f"wrote {figure(rows, args.figure)}")
+        return
+    rows = []
+    for n in args.modules:
+        rows.append(measure(args.checkpoint, n, args.goals, args.search_goals, args.beam, args.start, args.seed))
+        print(f"{n} modules done: {json.dumps(rows[-1])}", flush=True)
+        if args.out:  # after every n, so a stopped run keeps what it measured
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(json.dumps(rows, indent=1) + "\n")
+    print(table(rows))
+    target = args.figure or (args.out.with_suffix(".png") if args.out else None)
+    if target:
+        print(f"wrote {figure(rows, target)}")
+
+
+if __name__ == "__main__":
+    main()
