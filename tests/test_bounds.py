@@ -52,6 +52,18 @@ def test_shift_search_equals_a_brute_force_over_a_wide_box():
     assert torch.equal(moves_lower_bound(starts, goals, chunk=5), brute)
 
 
+@pytest.mark.parametrize("n, start, reach", [(13, "line", 9), (14, "random", 6), (20, "line", 10)])
+def test_pruned_shift_search_equals_the_whole_box_past_the_dynamic_programme(n, start, reach):
+    """Shifts are pruned (by what the modules' mean displacement forces, then by the relaxed
+    costs) before any assignment is solved; scipy solves them above 12 modules. The result is
+    the minimum over every shift of a box around the centroid shift all the same."""
+    starts, goals = draw_pairs(n, 3, torch.Generator().manual_seed(n), "growth", start)
+    centre = torch.round(starts.double().mean(1) - goals.double().mean(1)).long()
+    box = torch.tensor(list(itertools.product(range(-reach, reach + 1), repeat=3)))
+    brute = _assignment_costs(starts, goals, centre[:, None, :] + box[None]).amin(1).round().long()
+    assert torch.equal(moves_lower_bound(starts, goals), brute)
+
+
 def test_bad_shape_is_a_clear_error():
     with pytest.raises(ValueError, match=r"\(P, n, 3\)"):
         moves_lower_bound(

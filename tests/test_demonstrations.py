@@ -121,6 +121,21 @@ def test_demo_buffer_holds_every_row_and_samples_whole_slices():
     assert make_demo_buffer(demo_config(rows=0), None, seed=0) == (None, {})
 
 
+def test_demonstrations_are_kept_for_a_resume_and_replanned_when_anything_changes(tmp_path):
+    cache = tmp_path / "checkpoints" / "demos.pt"
+    reward = MSRSEnv(num_modules=4).reward_function()
+    first, stats = make_demo_buffer(demo_config(rows=3), reward, seed=0, cache=cache)
+    assert cache.is_file() and "demo_cached" not in stats
+    again, cached = make_demo_buffer(demo_config(rows=3), reward, seed=0, cache=cache)
+    assert cached["demo_cached"] and cached["demo_frames"] == stats["demo_frames"]
+    assert (again.storage[:] == first.storage[:]).all()
+    other, fresh = make_demo_buffer(demo_config(rows=2), reward, seed=0, cache=cache)  # another setting
+    assert "demo_cached" not in fresh and len(other) == 2 * 16
+    cache.write_bytes(b"not a checkpoint")  # damaged: planned again, not trusted
+    _, replanned = make_demo_buffer(demo_config(rows=2), reward, seed=0, cache=cache)
+    assert "demo_cached" not in replanned and not (tmp_path / "checkpoints" / "demos.pt.partial").exists()
+
+
 @pytest.mark.parametrize(
     "demos, message",
     [

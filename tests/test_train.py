@@ -91,7 +91,8 @@ def test_presets_hold_only_what_differs_from_config_yaml():
     for preset in PRESETS:
         values = OmegaConf.load(CONF / "modules" / f"{preset}.yaml")
         for key, value in _leaves(OmegaConf.to_container(values)):
-            assert OmegaConf.select(base, key) is not None, f"modules/{preset}.yaml: {key} is not in config.yaml"
+            absent = object()  # a key set to null in config.yaml (network.init_from) is there
+            assert OmegaConf.select(base, key, default=absent) is not absent, f"modules/{preset}.yaml: {key} is not in config.yaml"
             assert OmegaConf.select(base, key) != value, f"modules/{preset}.yaml repeats config.yaml's {key}={value}"
 
 

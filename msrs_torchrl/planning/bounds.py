@@ -32,6 +32,30 @@ def module_moves_needed(displacement: torch.Tensor) -> torch.Tensor:
     return torch.maximum(by_l1, by_linf)
 
 
+#: Cost-matrix entries held at once (pairs x shifts x n x n) while the bound is computed.
+_MAX_ENTRIES = 1 << 22
+
+
+def _cost_matrices(starts: torch.Tensor, goals: torch.Tensor, shifts: torch.Tensor) -> torch.Tensor:
+    """``cost[p, t, i, j]`` ``(P, T, n, n)``: the moves module i needs to reach goal cell j
+    shifted by ``shifts[p, t]``; module 0 defines the frame, so it must end on the goal's
+    origin cell (shifted) and on no other."""
+    offsets = starts[:, None, :, None, :] - goals[:, None, None, :, :] - shifts[:, :, None, None, :]
+    cost = module_moves_needed(offsets).to(torch.float32)  # small integers: exact in float32
+    elsewhere = goals.ne(0).any(-1)  # (P, n): goal cells other than the origin
+    cost[:, :, 0, :] = cost[:, :, 0, :].masked_fill(elsewhere[:, None, :], _FORBIDDEN)
+    return cost
+
+
+def _relaxed_costs(starts: torch.Tensor, goals: torch.Tensor, shifts: torch.Tensor) -> torch.Tensor:
+    """``(P, T)``: each module's cheapest goal cell, summed (no one-to-one assignment): a lower
+    bound on :func:`_assignment_costs` that needs no assignment solver."""
+    P, n, _ = starts.shape
+    step = max(1, _MAX_ENTRIES // max(1, P * n * n))
+    return torch.cat([_cost_matrices(starts, goals, shifts[:, t:t + step]).amin(-1).sum(-1)
+                      for t in range(0, shifts.shape[1], step)], 1)
+
+
 def _assignment_costs(
     starts: torch.Tensor, goals: torch.Tensor, shifts: torch.Tensor
 ) -> torch.Tensor:
@@ -39,16 +63,35 @@ def _assignment_costs(
     ``(P, n, 3)`` to ``goals + shifts`` (``shifts (P, T, 3)``)."""
     P, n, _ = starts.shape
     T = shifts.shape[1]
-    # cost[p, t, i, j]: moves module i needs to reach goal cell j shifted by shifts[p, t]
-    offsets = starts[:, None, :, None, :] - goals[:, None, None, :, :] - shifts[:, :, None, None, :]
-    cost = module_moves_needed(offsets).to(torch.float32)  # small integers: exact in float32
-    # Module 0 defines the frame: it must end on the goal's origin cell (shifted), no other.
-    elsewhere = goals.ne(0).any(-1)  # (P, n): goal cells other than the origin
-    cost[:, :, 0, :] = cost[:, :, 0, :].masked_fill(elsewhere[:, None, :], _FORBIDDEN)
+    cost = _cost_matrices(starts, goals, shifts)
     if n > DP_MAX_MODULES:
         return scipy_assignment_distance(cost.view(P * T, n, n)).view(P, T)
     batch_last = cost.view(P * T, n * n).T.contiguous()
     return subset_dp_distance(subset_dp(n, starts.device), batch_last).view(P, T)
+
+
+def _best_shift(starts: torch.Tensor, goals: torch.Tensor, shifts: torch.Tensor, upper: torch.Tensor) -> torch.Tensor:
+    """``min over t`` of :func:`_assignment_costs` ``(P,)`` over ``shifts (P, T, 3)``, exactly,
+    solving assignments only where they can matter: shifts are visited cheapest relaxation
+    first, a few at a time, and a pair is done once its next relaxation is no lower than its
+    best assignment so far (``upper``, a known assignment cost, starts it)."""
+    P, n, _ = starts.shape
+    relaxed = _relaxed_costs(starts, goals, shifts)  # (P, T), <= the assignment cost of each shift
+    order = relaxed.argsort(dim=1, stable=True)
+    relaxed = relaxed.gather(1, order)
+    best = upper.clone()
+    width = max(1, min(64, _MAX_ENTRIES // max(1, P * n * n)))
+    for first in range(0, shifts.shape[1], width):
+        open_pairs = (relaxed[:, first] < best).nonzero().squeeze(-1)
+        if open_pairs.numel() == 0:
+            break
+        picked = order[open_pairs, first:first + width]  # (open, k)
+        chosen = shifts[open_pairs[:, None], picked]  # (open, k, 3)
+        costs = _assignment_costs(starts[open_pairs], goals[open_pairs], chosen)
+        # A shift whose relaxation is already no lower than the best cannot improve it.
+        costs = costs.masked_fill(relaxed[open_pairs, first:first + width] >= best[open_pairs, None], torch.inf)
+        best[open_pairs] = torch.minimum(best[open_pairs], costs.amin(1))
+    return best
 
 
 def moves_lower_bound(starts: torch.Tensor, goals: torch.Tensor, chunk: int = 64) -> torch.Tensor:
@@ -87,7 +130,15 @@ def moves_lower_bound(starts: torch.Tensor, goals: torch.Tensor, chunk: int = 64
         box = torch.tensor(
             list(itertools.product(range(-radius, radius + 1), repeat=3)), device=s.device
         )
-        bound = _assignment_costs(s, g, centre[:, None, :] + box[None]).amin(1)
-        out.append(bound.round().long())
+        shifts = centre[:, None, :] + box[None]  # (P, T, 3)
+        # Whatever the assignment, the modules' moves sum to at least what their mean's
+        # displacement forces: n |mean(s) - mean(g) - t| in L1 / 2 and in L-infinity. Shifts
+        # where that already reaches the cost at the centroid shift cannot give the minimum.
+        drift = (s.double().mean(1) - g.double().mean(1))[:, None, :] - shifts.double()
+        forced = torch.maximum(n * drift.abs().sum(-1) / _STEP_L1, n * drift.abs().amax(-1) / _STEP_LINF)
+        keep = int((forced < at_centre[:, None]).sum(1).max().clamp(min=1))
+        nearest = forced.argsort(dim=1, stable=True)[:, :keep]  # every shift that can matter, per pair
+        shifts = shifts.gather(1, nearest[..., None].expand(-1, -1, 3))
+        out.append(_best_shift(s, g, shifts, at_centre).round().long())
     result = torch.cat(out)
     return result[0] if single else result

@@ -60,11 +60,12 @@ class Training:
         return self.env.batch_size.numel() * self.env.base_env.max_steps
 
 
-def build_training(cfg: DictConfig, device: str = "cpu", capacity: int | None = None) -> Training:
+def build_training(cfg: DictConfig, device: str = "cpu", capacity: int | None = None, demo_cache=None) -> Training:
     """The run's parts from a validated config, in TorchRL's sota-implementations order (seed,
     env, model, loss, buffer, optimisers; the collector is the caller's), with torch seeded by
     ``cfg.seed`` first, so the same config gives the same initial weights everywhere.
-    ``capacity``: the replay buffer's (default: all the run's frames, capped as configured)."""
+    ``capacity``: the replay buffer's (default: all the run's frames, capped as configured);
+    ``demo_cache``: a file that keeps the demonstrations, so a resumed run does not plan them again."""
     torch.manual_seed(cfg.seed)
     env = make_env(cfg, cfg.collector.episodes_per_epoch, seed=cfg.seed, device=device)
     base_env = env.base_env
@@ -75,7 +76,7 @@ def build_training(cfg: DictConfig, device: str = "cpu", capacity: int | None = 
     demo_batch = demo_batch_size(cfg.buffer.batch_size, cfg.buffer.slice_len, cfg.demos.batch_fraction) if cfg.demos.rows else 0
     buffer = make_buffer(cfg, base_env.reward_function(), capacity or frames_per_epoch * cfg.epochs, cfg.seed,
                          batch_size=cfg.buffer.batch_size - demo_batch)
-    demo_buffer, demo_stats = make_demo_buffer(cfg, base_env.reward_function(), cfg.seed + 20_000)
+    demo_buffer, demo_stats = make_demo_buffer(cfg, base_env.reward_function(), cfg.seed + 20_000, cache=demo_cache)
     optimizers = make_optimizers(cfg, loss)
     counters = Counters()
     update = SACUpdate(

@@ -5,8 +5,11 @@ sota-implementations order (logger, seed, env, model, loss, buffer, optimisers, 
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import logging
 import math
+import os
 import time
 
 import numpy as np
@@ -25,6 +28,8 @@ from msrs_torchrl.networks import build_network, make_actor, make_qvalue
 from msrs_torchrl.training.buffers import ROW_KEY, make_her_replay_buffer, tag_rows
 from msrs_torchrl.training.demonstrations import collect_demonstrations, search_planner
 from msrs_torchrl.training.sac_loss import LeanDiscreteSACLoss
+
+log = logging.getLogger("train")
 
 __all__ = [
     "make_env",
@@ -138,7 +143,41 @@ def make_buffer(
     )
 
 
-def make_demo_buffer(cfg: DictConfig, reward_fn, seed: int) -> tuple[TensorDictReplayBuffer | None, dict]:
+def _demo_signature(cfg: DictConfig, seed: int) -> dict:
+    """What the demonstrations depend on: a cached set is reused only if all of it matches."""
+    keys = {"seed": seed, "rows": cfg.demos.rows, "planner": cfg.demos.planner, "beam_width": cfg.demos.beam_width,
+            "init_from": str(cfg.network.init_from), "num_modules": cfg.env.num_modules,
+            "max_steps": cfg.env.max_steps, "start": cfg.env.start, "goal_sampler": cfg.env.goal_sampler}
+    return {key: value if isinstance(value, (int, float, str)) else str(value) for key, value in keys.items()}
+
+
+def _load_demos(cache, signature: dict):
+    """The cached ``(data, stats)`` if ``cache`` holds demonstrations of ``signature``, else None."""
+    if cache is None or not os.path.isfile(cache):
+        return None
+    try:
+        saved = torch.load(cache, weights_only=False)
+        if saved.get("signature") == signature:
+            return saved["data"], saved["stats"]
+    except Exception:  # noqa: BLE001 - a damaged cache is collected again, not trusted
+        return None
+    return None
+
+
+def _save_demos(cache, signature: dict, data: TensorDictBase, stats: dict) -> None:
+    """Write the demonstrations next to the checkpoints, atomically (a stop mid-write leaves none)."""
+    os.makedirs(os.path.dirname(os.path.abspath(cache)), exist_ok=True)
+    partial = f"{cache}.partial"
+    try:
+        torch.save({"signature": signature, "data": data, "stats": stats}, partial)
+        os.replace(partial, cache)
+    except OSError as err:  # a full disk: the run goes on, a resume plans them again
+        log.warning("could not keep the demonstrations in %s (%s): a resume will collect them again", cache, err)
+        with contextlib.suppress(OSError):
+            os.remove(partial)
+
+
+def make_demo_buffer(cfg: DictConfig, reward_fn, seed: int, cache=None) -> tuple[TensorDictReplayBuffer | None, dict]:
     """A replay buffer filled with ``demos.rows`` rows of planner play (None when off): the
     exact planner's, or (``demos.planner=search``) beam search with ``network.init_from``'s policy.
 
@@ -149,9 +188,27 @@ def make_demo_buffer(cfg: DictConfig, reward_fn, seed: int) -> tuple[TensorDictR
     rows = cfg.demos.rows
     if not rows:
         return None, {}
+    signature = _demo_signature(cfg, seed)
+    cached = _load_demos(cache, signature)
+    if cached is not None:
+        data, stats = cached
+        stats = {**stats, "demo_cached": True}
+    else:
+        data, stats = _collect_demos(cfg, seed)
+        if cache is not None:
+            _save_demos(cache, signature, data, stats)
+    buffer = make_buffer(
+        cfg, reward_fn, data.numel(), seed + 5,
+        batch_size=demo_batch_size(cfg.buffer.batch_size, cfg.buffer.slice_len, cfg.demos.batch_fraction),
+    )
+    buffer.extend(tag_rows(data, 0).reshape(-1))
+    return buffer, stats
+
+
+def _collect_demos(cfg: DictConfig, seed: int) -> tuple[TensorDictBase, dict]:
     demo_cfg = cfg.copy()
     demo_cfg.env.episodes_per_goal = 1  # as many distinct goals as possible
-    env = make_env(demo_cfg, rows, seed=seed)
+    env = make_env(demo_cfg, cfg.demos.rows, seed=seed)
     planner = None  # shortest plans
     if cfg.demos.planner == "search":  # beam search with the policy the run starts from
         from msrs_torchrl.checkpoint import load_policy
@@ -163,11 +220,6 @@ def make_demo_buffer(cfg: DictConfig, reward_fn, seed: int) -> tuple[TensorDictR
     seconds = time.perf_counter() - start
     env.close()
     frames = data.numel()
-    buffer = make_buffer(
-        cfg, reward_fn, frames, seed + 5,
-        batch_size=demo_batch_size(cfg.buffer.batch_size, cfg.buffer.slice_len, cfg.demos.batch_fraction),
-    )
-    buffer.extend(tag_rows(data, 0).reshape(-1))
     done = data["next", "done"].squeeze(-1)
     stats = {
         "demo_frames": frames,
@@ -175,7 +227,7 @@ def make_demo_buffer(cfg: DictConfig, reward_fn, seed: int) -> tuple[TensorDictR
         "demo_success_rate": float(data["next", "terminated"].squeeze(-1)[done].float().mean()) if done.any() else 0.0,
         "demo_collection_s": seconds,
     }
-    return buffer, stats
+    return data, stats
 
 
 def make_optimizers(cfg: DictConfig, loss: LeanDiscreteSACLoss) -> dict[str, torch.optim.Optimizer]:

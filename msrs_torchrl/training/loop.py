@@ -168,7 +168,7 @@ def _train(cfg: DictConfig, run_dir: Path, resume_state: dict | None, on_epoch, 
     logger = make_logger(cfg, run_dir, done_epochs)  # Logger
     log.info("device %s, %d torch threads, %d collector worker(s)", device, torch.get_num_threads(), cfg.collector.workers)
     # Seed, env, model, loss, buffers, optimisers and the gradient step, as every benchmark builds them
-    parts = build_training(cfg, device)
+    parts = build_training(cfg, device, demo_cache=run_dir / "checkpoints" / "demos.pt")
     env, base_env, policy = parts.env, parts.env.base_env, parts.policy
     loss, buffer, demo_buffer, demo_stats = parts.loss, parts.buffer, parts.demo_buffer, parts.demo_stats
     optimizers, counters, update = parts.optimizers, parts.counters, parts.update
@@ -216,7 +216,8 @@ def _train(cfg: DictConfig, run_dir: Path, resume_state: dict | None, on_epoch, 
 
     # Loop
     network = actor_network(policy)
-    start_wall = counters.wall_time + demo_stats.get("demo_collection_s", 0.0)  # planner time counts too
+    # Planner time counts too, once: demonstrations kept from before a resume cost nothing now.
+    start_wall = counters.wall_time + (0.0 if demo_stats.get("demo_cached") else demo_stats.get("demo_collection_s", 0.0))
     began = time.perf_counter()
     bar = tqdm.tqdm(total=cfg.epochs, initial=counters.epoch, disable=not cfg.logger.progress, desc="epochs")
     saved_at = time.perf_counter()  # of the last checkpoint (or the start)
