@@ -35,12 +35,14 @@ nav:
       - "The paper's protocol": results.md
       - Any start to any goal: results-general.md
       - Scaling: scaling.md
+      - Twenty modules and beyond: large-n.md
       - Classical peer (Sung et al.): classical-peer.md
   - Training and sweeps: training.md
   - Stops and resume: stops.md
   - Environment: environment.md
   - Gymnasium and Stable-Baselines3: gymnasium.md
   - Hindsight relabelling: her.md
+  - Use HindsightRelabel in your project: her-library.md
   - Evaluation and the exact planner: evaluation.md
   - Performance: performance.md
   - Bad input: bad-input.md

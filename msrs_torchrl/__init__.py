@@ -18,32 +18,53 @@ The package, by folder (each part usable on its own from other TorchRL projects)
 * :mod:`msrs_torchrl.config` -- the typed Hydra schemas, their checks and the CLI plumbing.
 """
 
-from msrs_torchrl import lattice, planning
-from msrs_torchrl.checkpoint import CheckpointError, load_policy
-from msrs_torchrl.envs import BitFlippingEnv, GoalReward, MSRSEnv, goal_reward
-from msrs_torchrl.evaluation import (
-    EpisodeResults,
-    evaluate_policy,
-    load_pairs_file,
-    replay_states,
-    run_episodes,
-)
-from msrs_torchrl.planning import (
-    PathNotFoundError,
-    plan,
-    policy_search,
-    shortest_path,
-    shortest_path_lengths,
-)
-from msrs_torchrl.pretrained import load_pretrained
-from msrs_torchrl.training import (
-    HindsightRelabel,
-    PlannerPolicy,
-    behaviour_cloning_loss,
-    collect_demonstrations,
-    make_her_replay_buffer,
-    train,
-)
+import importlib
+
+# Names are imported on first use (PEP 562), so that one part loads without the others: the
+# hindsight relabeller (``msrs_torchrl.training.her``) needs torch, tensordict and torchrl,
+# not the lattice, the planners or Hydra.
+_EXPORTS = {
+    "CheckpointError": "msrs_torchrl.checkpoint",
+    "load_policy": "msrs_torchrl.checkpoint",
+    "BitFlippingEnv": "msrs_torchrl.envs",
+    "GoalReward": "msrs_torchrl.envs",
+    "MSRSEnv": "msrs_torchrl.envs",
+    "goal_reward": "msrs_torchrl.envs",
+    "EpisodeResults": "msrs_torchrl.evaluation",
+    "evaluate_policy": "msrs_torchrl.evaluation",
+    "load_pairs_file": "msrs_torchrl.evaluation",
+    "replay_states": "msrs_torchrl.evaluation",
+    "run_episodes": "msrs_torchrl.evaluation",
+    "PathNotFoundError": "msrs_torchrl.planning",
+    "plan": "msrs_torchrl.planning",
+    "policy_search": "msrs_torchrl.planning",
+    "shortest_path": "msrs_torchrl.planning",
+    "shortest_path_lengths": "msrs_torchrl.planning",
+    "load_pretrained": "msrs_torchrl.pretrained",
+    "HindsightRelabel": "msrs_torchrl.training.her",
+    "PlannerPolicy": "msrs_torchrl.training.demonstrations",
+    "behaviour_cloning_loss": "msrs_torchrl.training.demonstrations",
+    "collect_demonstrations": "msrs_torchrl.training.demonstrations",
+    "make_her_replay_buffer": "msrs_torchrl.training.buffers",
+    "train": "msrs_torchrl.training.loop",
+}
+_SUBMODULES = ("lattice", "envs", "networks", "training", "planning", "evaluation", "figures", "checkpoint",
+               "pretrained", "config", "allocator")
+
+
+def __getattr__(name: str):
+    if name in _SUBMODULES:
+        return importlib.import_module(f"msrs_torchrl.{name}")
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'msrs_torchrl' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_EXPORTS[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS, *_SUBMODULES})
+
 
 __all__ = [
     "MSRSEnv",

@@ -10,29 +10,35 @@
 * :mod:`.loop` -- :func:`train`, a whole run in-process.
 """
 
-from msrs_torchrl.training.assembly import Training, build_training
-from msrs_torchrl.training.buffers import ROW_KEY, UNSTORED_KEYS, make_her_replay_buffer, tag_rows
-from msrs_torchrl.training.demonstrations import (
-    PlannerPolicy,
-    behaviour_cloning_loss,
-    collect_demonstrations,
-)
-from msrs_torchrl.training.factories import (
-    as_rows,
-    make_buffer,
-    make_collector,
-    make_demo_buffer,
-    make_env,
-    make_loss,
-    make_models,
-    make_optimizers,
-    make_worker_env,
-    shutdown_collector,
-    worker_seed,
-)
-from msrs_torchrl.training.her import STRATEGIES, HindsightRelabel
-from msrs_torchrl.training.loop import final_check, train, training_stats
-from msrs_torchrl.training.update import SACUpdate
+import importlib
+
+# Names are imported on first use (PEP 562): ``msrs_torchrl.training.her`` alone loads no
+# lattice, environment or planner.
+_EXPORTS = {
+    "Training": "assembly", "build_training": "assembly",
+    "ROW_KEY": "buffers", "UNSTORED_KEYS": "buffers", "make_her_replay_buffer": "buffers", "tag_rows": "buffers",
+    "PlannerPolicy": "demonstrations", "behaviour_cloning_loss": "demonstrations",
+    "collect_demonstrations": "demonstrations",
+    "as_rows": "factories", "make_buffer": "factories", "make_collector": "factories", "make_demo_buffer": "factories",
+    "make_env": "factories", "make_loss": "factories", "make_models": "factories", "make_optimizers": "factories",
+    "make_worker_env": "factories", "shutdown_collector": "factories", "worker_seed": "factories",
+    "STRATEGIES": "her", "HindsightRelabel": "her",
+    "final_check": "loop", "train": "loop", "training_stats": "loop",
+    "SACUpdate": "update",
+}
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'msrs_torchrl.training' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"msrs_torchrl.training.{_EXPORTS[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS})
+
 
 __all__ = [
     "build_training",

@@ -5,7 +5,9 @@ trajectory (Andrychowicz et al., 2017, "Hindsight Experience Replay"), and
 :func:`~msrs_torchrl.training.buffers.make_her_replay_buffer` builds the replay buffer it is meant for: a
 :class:`~torchrl.data.TensorDictReplayBuffer` whose :class:`~torchrl.data.SliceSampler` returns
 contiguous pieces of trajectories, so that the transform sees the future of every step it
-relabels.
+relabels. :class:`GoalEnvReward` turns a Gymnasium ``GoalEnv``'s own ``compute_reward`` /
+``compute_terminated`` into its reward function (``docs/her-library.md``, and
+``examples/fetch_her.py`` on the Fetch tasks).
 
 How the pieces fit (torchrl 0.14, checked in ``tests/test_her.py``):
 
@@ -37,17 +39,19 @@ import warnings
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey, unravel_key
 from torchrl.envs.transforms import Transform
 
-__all__ = ["HindsightRelabel", "STRATEGIES"]
+__all__ = ["HindsightRelabel", "GoalEnvReward", "STRATEGIES"]
 
 #: Goal-selection strategies of :class:`HindsightRelabel`.
 STRATEGIES = ("future", "final", "episode")
 
 RewardFn = Callable[[TensorDictBase], "torch.Tensor | tuple[torch.Tensor, torch.Tensor]"]
+TerminatedFn = Callable[[TensorDictBase], torch.Tensor]
 
 
 def _next(key: NestedKey) -> tuple[str, ...]:
@@ -161,6 +165,22 @@ class HindsightRelabel(Transform):
         generator: ``torch.Generator`` for the relabelling draws (on the data's device); its
             state is part of the transform's ``state_dict`` and of ``ReplayBuffer.dumps``.
             Default: the global RNG.
+        terminated_fn: the termination rule, ``terminated_fn(sub) -> terminated`` of shape
+            ``(*b, 1)`` or ``(*b,)``, called on the relabelled transitions after ``reward_fn``
+            (then ``done = terminated | truncated`` as above). ``None`` (default): termination is
+            recomputed only when ``reward_fn`` returns ``(reward, terminated)``, otherwise the
+            stored flags are kept, as torchrl's ``HERReplayBuffer`` does. Giving both a tuple
+            from ``reward_fn`` and ``terminated_fn`` raises ``ValueError`` at sample time.
+            :class:`GoalEnvReward` is both at once for a Gymnasium ``GoalEnv``.
+        keep: return only this many transitions, drawn uniformly without replacement from the
+            sampled batch (relabelling draws goals from the whole batch first), as a new 1-D
+            batch. With a ``SliceSampler`` over whole episodes this gives a batch of
+            transitions from many episodes, each with the episode's whole future to draw goals
+            from. The batch shape changes, so use it in a plain ``ReplayBuffer``: a
+            ``TensorDictReplayBuffer`` writes the sampled ``index`` into the batch after the
+            transform and fails on the new shape. A batch of no more than ``keep``
+            transitions is returned whole. Default ``None``: the batch is returned whole,
+            relabelled in place.
 
     Raises:
         ValueError: ``her_ratio`` outside ``[0, 1]``, an unknown ``strategy``; at sample time a
@@ -169,19 +189,53 @@ class HindsightRelabel(Transform):
             ``reward_key`` or ``traj_key`` is missing from the batch.
 
     Examples:
-        >>> from torchrl.data import LazyTensorStorage, SliceSampler, TensorDictReplayBuffer
-        >>> from msrs_torchrl.envs import BitFlippingEnv
-        >>> rb = TensorDictReplayBuffer(
+        Episodes of a goal-conditioned task (Gymnasium-robotics keys), stored as a TorchRL
+        collector writes them; the buffer samples 32 whole episodes and the transform returns
+        256 transitions drawn among them, 80% of them relabelled:
+
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, ReplayBuffer, SliceSampler
+        >>> def reward_fn(td):  # 0 within 5 cm of the goal, -1 elsewhere (Fetch's rule)
+        ...     d = (td["next", "achieved_goal"] - td["desired_goal"]).norm(dim=-1, keepdim=True)
+        ...     return -(d > 0.05).float()
+        >>> def episode(i, steps=50):  # one episode of a random walk towards a fixed goal
+        ...     ag = torch.randn(steps + 1, 3).mul(0.02).cumsum(0)
+        ...     last = torch.arange(steps).eq(steps - 1).unsqueeze(-1)
+        ...     td = TensorDict({
+        ...         "observation": torch.randn(steps, 10), "action": torch.rand(steps, 4),
+        ...         "achieved_goal": ag[:-1], "desired_goal": torch.ones(steps, 3),
+        ...         "collector": {"traj_ids": torch.full((steps,), i)},
+        ...         "next": {"achieved_goal": ag[1:], "desired_goal": torch.ones(steps, 3),
+        ...                  "terminated": torch.zeros(steps, 1, dtype=torch.bool),
+        ...                  "truncated": last, "done": last}}, [steps])
+        ...     td["next", "reward"] = reward_fn(td)
+        ...     return td
+        >>> rb = ReplayBuffer(
         ...     storage=LazyTensorStorage(100_000),
-        ...     sampler=SliceSampler(
-        ...         slice_len=10, traj_key=("collector", "traj_ids"), strict_length=False,
-        ...         truncated_key=None,  # keep the recomputed termination (see the module doc)
-        ...     ),
-        ...     batch_size=320,
+        ...     sampler=SliceSampler(slice_len=50, traj_key=("collector", "traj_ids"),
+        ...                          truncated_key=None),  # keep the recomputed termination
+        ...     batch_size=32 * 50,
+        ...     transform=HindsightRelabel(reward_fn, keep=256),
         ... )
-        >>> _ = rb.append_transform(HindsightRelabel(BitFlippingEnv.reward_fn, her_ratio=0.8))
-        >>> # the same buffer in one call:
+        >>> for i in range(10):
+        ...     _ = rb.extend(episode(i))
+        >>> batch = rb.sample()
+        >>> batch.shape
+        torch.Size([256])
+        >>> bool((batch["next", "reward"] == reward_fn(batch)).all())  # rewards match the goals
+        True
+        >>> bool((batch["desired_goal"] == batch["next", "desired_goal"]).all())
+        True
+
+        Without ``keep``, every sampled slice is returned, relabelled in place; the project's
+        own factory builds such a buffer (a ``TensorDictReplayBuffer``):
+
+        >>> from msrs_torchrl.envs import BitFlippingEnv
+        >>> from msrs_torchrl.training.buffers import make_her_replay_buffer
         >>> rb = make_her_replay_buffer(100_000, 320, 10, BitFlippingEnv.reward_fn)
+        >>> isinstance(rb.transform[-1], HindsightRelabel)
+        True
     """
 
     def __init__(
@@ -200,6 +254,8 @@ class HindsightRelabel(Transform):
         step_key: NestedKey | None = "step_count",
         index_key: NestedKey | None = "index",
         generator: torch.Generator | None = None,
+        terminated_fn: TerminatedFn | None = None,
+        keep: int | None = None,
     ) -> None:
         super().__init__(in_keys=[], out_keys=[])
         if not callable(reward_fn):
@@ -223,18 +279,25 @@ class HindsightRelabel(Transform):
         self.traj_key = None if traj_key is None else unravel_key(traj_key)
         self.step_key = None if step_key is None else unravel_key(step_key)
         self.index_key = None if index_key is None else unravel_key(index_key)
+        if terminated_fn is not None and not callable(terminated_fn):
+            raise TypeError(f"terminated_fn must be callable, got {type(terminated_fn).__name__}")
+        if keep is not None and (isinstance(keep, bool) or int(keep) != keep or keep < 1):
+            raise ValueError(f"keep must be a positive integer or None, got {keep!r}")
         self.generator = generator
+        self.terminated_fn = terminated_fn
+        self.keep = None if keep is None else int(keep)
         self._sampler_checked = False  # the first relabelled batch is checked for slices
 
     # -- replay-buffer interface ------------------------------------------------------------
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Relabel ``tensordict`` (a sampled batch) in place and return it."""
+        """Relabel ``tensordict`` (a sampled batch) in place and return it; with ``keep``, return
+        a new 1-D batch of ``keep`` transitions drawn from it (relabelled) instead."""
         if tensordict.ndim == 0:
             raise ValueError("HindsightRelabel needs a batch with at least one dimension, got a 0-dim tensordict")
-        if self.her_ratio == 0.0 or tensordict.numel() == 0:
+        if tensordict.numel() == 0 or (self.her_ratio == 0.0 and self.keep is None):
             return tensordict
-        flat = tensordict.reshape(-1)
+        flat = tensordict if tensordict.ndim == 1 else tensordict.reshape(-1)
         n = flat.shape[0]
         next_ag = self._require(flat, _next(self.achieved_goal_key), "('next', achieved_goal_key)")
         goal = self._require(flat, self.desired_goal_key, "desired_goal_key")
@@ -243,15 +306,23 @@ class HindsightRelabel(Transform):
                 f"achieved goals {_next(self.achieved_goal_key)} have per-transition shape "
                 f"{tuple(next_ag.shape[1:])} but {self.desired_goal_key!r} has {tuple(goal.shape[1:])}"
             )
-        old_reward = self._require(flat, self.reward_key, "reward_key")
+        self._require(flat, self.reward_key, "reward_key")
         if self.traj_key is not None:
             self._require(flat, self.traj_key, "traj_key")
 
         device = next_ag.device
-        relabel = torch.rand(n, generator=self.generator, device=device) < self.her_ratio
-        idx = relabel.nonzero().squeeze(-1)
-        if idx.numel() == 0:
-            return tensordict
+        rows = None  # flat index of every returned transition (None: all, in order)
+        if self.keep is not None and self.keep < n:
+            rows = torch.randperm(n, generator=self.generator, device=device)[: self.keep]
+            out = flat[rows]  # a new batch; the sampled one is left as it is
+        else:
+            out = tensordict
+        m = n if rows is None else rows.shape[0]
+        relabel = torch.rand(m, generator=self.generator, device=device) < self.her_ratio
+        pos = relabel.nonzero().squeeze(-1)  # positions in ``out``
+        if pos.numel() == 0:
+            return out
+        idx = pos if rows is None else rows[pos]  # the same transitions in ``flat``
         seg_start, seg_end = self._segments(flat, tensordict.shape[-1], next_ag)
         if not self._sampler_checked:
             self._sampler_checked = True
@@ -259,35 +330,50 @@ class HindsightRelabel(Transform):
         src = self._goal_steps(idx, seg_start[idx], seg_end[idx])
 
         new_goal = next_ag[src].to(goal.dtype)
-        sub = flat[idx]
+        out_flat = out if out.ndim == 1 else out.reshape(-1)
+        own = rows is not None  # ``out`` is a fresh gather: its tensors can be written in place
+        sub = out_flat[pos]
         sub.set(self.desired_goal_key, new_goal)
         next_goal_key = _next(self.desired_goal_key)
-        has_next_goal = flat.get(next_goal_key, None) is not None
+        has_next_goal = out_flat.get(next_goal_key, None) is not None
         if has_next_goal:
             sub.set(next_goal_key, new_goal)
-        out = self.reward_fn(sub)
-        if isinstance(out, (tuple, list)):
-            if len(out) != 2:
-                raise ValueError(f"reward_fn must return a reward or (reward, terminated), got {len(out)} values")
-            reward, terminated = out
+        result = self.reward_fn(sub)
+        if isinstance(result, (tuple, list)):
+            if len(result) != 2:
+                raise ValueError(f"reward_fn must return a reward or (reward, terminated), got {len(result)} values")
+            reward, terminated = result
+            if self.terminated_fn is not None:
+                raise ValueError(
+                    "reward_fn returned (reward, terminated) and terminated_fn is set too: "
+                    "give the termination rule in one place"
+                )
         else:
-            reward, terminated = out, None
+            reward = result
+            terminated = None if self.terminated_fn is None else self.terminated_fn(sub)
 
-        self._write(tensordict, self.desired_goal_key, goal, idx, new_goal)
+        mm = out_flat.shape[0]
+        self._write(out, self.desired_goal_key, out_flat.get(self.desired_goal_key), pos, new_goal, inplace=own)
         if has_next_goal:
-            self._write(tensordict, next_goal_key, flat.get(next_goal_key), idx, new_goal)
-        self._write(tensordict, self.reward_key, old_reward, idx, reward, "reward")
+            self._write(out, next_goal_key, out_flat.get(next_goal_key), pos, new_goal, inplace=own)
+        self._write(out, self.reward_key, out_flat.get(self.reward_key), pos, reward, "reward", inplace=own)
         if terminated is not None:
-            old_term = flat.get(self.terminated_key, None)
+            old_term = out_flat.get(self.terminated_key, None)
             if old_term is None:
-                old_term = torch.zeros(n, 1, dtype=torch.bool, device=device)
-            done = self._write(tensordict, self.terminated_key, old_term, idx, terminated, "terminated")
-            truncated = flat.get(self.truncated_key, None)
+                old_term = torch.zeros(mm, 1, dtype=torch.bool, device=device)
+                stored = False
+            else:
+                stored = own
+            done = self._write(out, self.terminated_key, old_term, pos, terminated, "terminated", inplace=stored)
+            truncated = out_flat.get(self.truncated_key, None)
             if truncated is not None:
-                done = done | truncated[idx].reshape(done.shape).to(done.dtype)
-            old_done = flat.get(self.done_key, None)
-            self._write(tensordict, self.done_key, old_term if old_done is None else old_done, idx, done)
-        return tensordict
+                done = done | truncated[pos].reshape(done.shape).to(done.dtype)
+            old_done = out_flat.get(self.done_key, None)
+            if old_done is None:
+                self._write(out, self.done_key, old_term, pos, done)
+            else:
+                self._write(out, self.done_key, old_done, pos, done, inplace=own)
+        return out
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         # Nothing is changed on write (``extend`` / ``add``): relabelling happens on sample.
@@ -311,7 +397,7 @@ class HindsightRelabel(Transform):
         return (
             f"{type(self).__name__}(strategy={self.strategy!r}, her_ratio={self.her_ratio}, "
             f"desired_goal_key={self.desired_goal_key!r}, achieved_goal_key={self.achieved_goal_key!r}, "
-            f"traj_key={self.traj_key!r})"
+            f"traj_key={self.traj_key!r}, keep={self.keep})"
         )
 
     # -- internals ------------------------------------------------------------------------
@@ -405,8 +491,10 @@ class HindsightRelabel(Transform):
         idx: torch.Tensor,
         values: torch.Tensor,
         what: str | None = None,
+        inplace: bool = False,
     ) -> torch.Tensor:
-        """Set ``key`` to ``old`` with rows ``idx`` replaced by ``values``; returns those rows."""
+        """Set ``key`` to ``old`` with rows ``idx`` replaced by ``values``; returns those rows.
+        ``inplace``: ``old`` is ``td``'s own entry for ``key`` (1-D ``td``), written in place."""
         row_shape = old.shape[1:]
         values = torch.as_tensor(values, device=old.device)
         if what is not None and values.numel() != idx.numel() * math.prod(row_shape):
@@ -415,7 +503,107 @@ class HindsightRelabel(Transform):
                 f"relabelled transitions; expected {(idx.numel(), *row_shape)} to match {key!r}"
             )
         values = values.reshape(idx.shape[0], *row_shape).to(old.dtype)
+        if inplace:
+            old[idx] = values
+            return values
         new = old.clone()
         new[idx] = values
         td.set(key, new.reshape(*td.shape, *row_shape))
         return values
+
+
+def _goal_env(env: Any) -> Any:
+    """The Gymnasium ``GoalEnv`` under ``env``: a Gymnasium env (wrapped or not), a TorchRL
+    ``GymEnv`` or a ``TransformedEnv`` over one."""
+    base = getattr(env, "base_env", env)  # TransformedEnv
+    base = getattr(base, "_env", base)  # torchrl GymEnv keeps the gymnasium env as _env
+    unwrapped = getattr(base, "unwrapped", base)
+    if not callable(getattr(unwrapped, "compute_reward", None)):
+        raise TypeError(
+            f"{type(env).__name__} has no compute_reward(achieved_goal, desired_goal, info): "
+            "pass a Gymnasium GoalEnv (or a TorchRL GymEnv over one)"
+        )
+    return unwrapped
+
+
+def _as_column(value: Any, n: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+    out = torch.as_tensor(np.asarray(value), device=device)
+    if out.numel() == 1 and n != 1:
+        out = out.reshape(1).expand(n)
+    return out.reshape(n, 1).to(dtype)
+
+
+class GoalEnvReward:
+    """A ``reward_fn`` for :class:`HindsightRelabel` from a Gymnasium ``GoalEnv``: the env's own
+    ``compute_reward`` and, with ``terminated=True``, its ``compute_terminated``.
+
+    Called on a batch of ``n`` relabelled transitions, it passes ``("next", achieved_goal)``
+    and ``desired_goal`` as ``(n, *goal_shape)`` NumPy arrays (the vectorised call that
+    gymnasium-robotics' Fetch, Hand and Maze tasks and SB3's ``HerReplayBuffer`` use) and
+    returns the reward as an ``(n, 1)`` tensor, or ``(reward, terminated)`` so that the
+    transform recomputes ``terminated`` and ``done`` too. A ``compute_terminated`` that returns
+    one value (Fetch's ``False``: its episodes only end by the time limit) is broadcast to the
+    batch; any other rule must be vectorised like ``compute_reward``.
+
+    Args:
+        env: a Gymnasium ``GoalEnv`` (wrappers are looked through), or a TorchRL ``GymEnv`` /
+            ``TransformedEnv`` over one.
+
+    Keyword Args:
+        terminated: also return ``compute_terminated``. Default ``True``: the relabelled goal
+            decides termination, so a transition that ended its episode by reaching the
+            original goal does not keep a stale terminal flag under another goal.
+        achieved_goal_key: default ``("next", "achieved_goal")``, the goal reached by the
+            transition.
+        desired_goal_key: default ``"desired_goal"``.
+        info: the ``info`` argument passed to both calls. Default ``{}``.
+
+    Examples:
+        >>> import numpy as np
+        >>> from tensordict import TensorDict
+        >>> class Reach:  # the two methods of a GoalEnv that matter here
+        ...     def compute_reward(self, achieved_goal, desired_goal, info):
+        ...         d = np.linalg.norm(achieved_goal - desired_goal, axis=-1)
+        ...         return np.where(d > 0.05, -1.0, 0.0)
+        ...     def compute_terminated(self, achieved_goal, desired_goal, info):
+        ...         return False
+        >>> reward_fn = GoalEnvReward(Reach())
+        >>> td = TensorDict({"desired_goal": torch.zeros(2, 3),
+        ...                  "next": {"achieved_goal": torch.tensor([[0.0, 0, 0], [1, 0, 0]])}}, [2])
+        >>> reward, terminated = reward_fn(td)
+        >>> reward.squeeze(-1).tolist(), terminated.squeeze(-1).tolist()
+        ([0.0, -1.0], [False, False])
+        >>> relabel = HindsightRelabel(GoalEnvReward(Reach()))  # Gymnasium defaults for the keys
+    """
+
+    def __init__(
+        self,
+        env: Any,
+        *,
+        terminated: bool = True,
+        achieved_goal_key: NestedKey = ("next", "achieved_goal"),
+        desired_goal_key: NestedKey = "desired_goal",
+        info: dict | None = None,
+    ) -> None:
+        self.env = _goal_env(env)
+        self.terminated = bool(terminated)
+        if self.terminated and not callable(getattr(self.env, "compute_terminated", None)):
+            raise TypeError(f"{type(self.env).__name__} has no compute_terminated: pass terminated=False")
+        self.achieved_goal_key = unravel_key(achieved_goal_key)
+        self.desired_goal_key = unravel_key(desired_goal_key)
+        self.info = {} if info is None else info
+
+    def __call__(self, td: TensorDictBase) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        achieved = td.get(self.achieved_goal_key)
+        desired = td.get(self.desired_goal_key)
+        n = td.numel()
+        ag = achieved.detach().cpu().reshape(n, *achieved.shape[td.ndim:]).numpy()
+        dg = desired.detach().cpu().reshape(n, *desired.shape[td.ndim:]).numpy()
+        reward = _as_column(self.env.compute_reward(ag, dg, self.info), n, torch.float32, achieved.device)
+        if not self.terminated:
+            return reward
+        terminated = _as_column(self.env.compute_terminated(ag, dg, self.info), n, torch.bool, achieved.device)
+        return reward, terminated
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({type(self.env).__name__}, terminated={self.terminated})"

@@ -1,0 +1,309 @@
+"""Fetch tasks side by side: HindsightRelabel, TorchRL's HERReplayBuffer (two keys), SB3's HER.
+
+Every variant trains SAC with the same network sizes, batch size, updates per env step,
+learning rate, discount, target rate, relabelling ratio (0.8 = SB3's n_sampled_goal=4) and seeds,
+and is evaluated the same way (``--eval-episodes`` deterministic episodes every
+``--eval-every`` env steps; success = ``is_success`` at the episode's last step):
+
+- ``ours``: ``examples/fetch_her.py`` with :class:`HindsightRelabel` (SliceSampler of whole
+  episodes, 256 transitions kept among them, reward and termination from the env);
+- ``torchrl``: the same agent with ``torchrl.data.HERReplayBuffer`` (default keys: "future"
+  goals read from the root ``achieved_goal``);
+- ``torchrl-next``: the same with ``achieved_goal_key=("next", "achieved_goal")``;
+- ``sb3``: Stable-Baselines3's ``SAC`` + ``HerReplayBuffer`` (``MultiInputPolicy``, the same
+  inputs: observation, achieved and desired goal).
+
+Commands (1 torch thread; each run writes ``docs/results-data/fetch/<env>_<variant>_s<seed>.json``
+and is skipped when that file is complete, so a stopped sweep goes on where it stopped)::
+
+    python experiments/fetch_compare.py run --env FetchReach-v4 --steps 10000
+    python experiments/fetch_compare.py run --env FetchPush-v4 --variants ours --seeds 0 \\
+        --steps 1000000 --hidden 256 256 --tau 0.05 --eval-every 5000 --checkpoint-every 10000 \\
+        --time-limit 840
+    python experiments/fetch_compare.py report   # figures docs/figures/fetch_*.png, the table
+
+FetchPush runs checkpoint under ``runs/fetch/`` and resume from there (``--time-limit`` stops
+a run cleanly after that many seconds; run the same command again to go on).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "examples"))
+
+DATA = ROOT / "docs" / "results-data" / "fetch"
+FIGURES = ROOT / "docs" / "figures"
+RUNS = ROOT / "runs" / "fetch"
+VARIANTS = ("ours", "torchrl", "torchrl-next", "sb3")
+LABELS = {
+    "ours": "HindsightRelabel (ours)",
+    "torchrl": "torchrl HERReplayBuffer (default keys)",
+    "torchrl-next": 'torchrl HERReplayBuffer (("next", "achieved_goal"))',
+    "sb3": "SB3 SAC + HerReplayBuffer",
+}
+
+
+def result_path(env: str, variant: str, seed: int) -> Path:
+    return DATA / f"{env}_{variant}_s{seed}.json"
+
+
+# -- SB3 ---------------------------------------------------------------------------------------
+
+
+def run_sb3(cfg, out: Path, time_limit: float | None) -> dict:
+    """SB3's SAC + HerReplayBuffer with ``cfg``'s settings; resumable from ``out``."""
+    import gymnasium as gym
+    import gymnasium_robotics
+    import torch
+    from stable_baselines3 import SAC, HerReplayBuffer
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    torch.set_num_threads(cfg.threads)
+    gym.register_envs(gymnasium_robotics)
+    venv = DummyVecEnv([lambda: gym.make(cfg.env)])
+    if cfg.normalize and (out / "sb3_vecnormalize.pkl").exists():
+        env = VecNormalize.load(str(out / "sb3_vecnormalize.pkl"), venv)
+    elif cfg.normalize:  # the inputs normalised as examples/fetch_her.py's RunningNorm does
+        env = VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=10.0)
+    else:
+        env = venv
+    eval_env = gym.make(cfg.env)
+    eval_env.reset(seed=cfg.seed + 10_000)
+    episode = 50
+    state_file = out / "sb3_state.json"
+    state = json.loads(state_file.read_text()) if state_file.exists() else {"history": [], "train_time_s": 0.0}
+
+    def evaluate(model) -> float:
+        wins = 0.0
+        for _ in range(cfg.eval_episodes):
+            obs, _ = eval_env.reset()
+            for _ in range(episode):
+                seen = env.normalize_obs(obs) if cfg.normalize else obs  # training statistics
+                action, _ = model.predict(seen, deterministic=True)
+                obs, _, terminated, truncated, info = eval_env.step(action)
+                if terminated or truncated:
+                    break
+            wins += float(info["is_success"])
+        return wins / cfg.eval_episodes
+
+    class Every(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.t0 = time.perf_counter()
+            self.started = time.perf_counter()
+
+        def _on_step(self) -> bool:
+            steps = self.num_timesteps
+            if steps % cfg.eval_every == 0:
+                state["train_time_s"] += time.perf_counter() - self.t0
+                success = evaluate(self.model)
+                state["history"].append({"steps": steps, "train_time_s": round(state["train_time_s"], 2), "success": success})
+                rate = steps / state["train_time_s"]
+                print(f"{cfg.env} sb3 seed {cfg.seed}: {steps} steps, success {success:.2f}, "
+                      f"{state['train_time_s']:.0f} s ({rate:.0f} steps/s)", flush=True)
+                if cfg.checkpoint_every and steps % cfg.checkpoint_every == 0:
+                    save(self.model)
+                self.t0 = time.perf_counter()
+                if time_limit is not None and time.perf_counter() - self.started > time_limit:
+                    return False
+            return True
+
+    def save(model) -> None:
+        out.mkdir(parents=True, exist_ok=True)
+        model.save(out / "sb3_model.zip")
+        model.save_replay_buffer(out / "sb3_buffer.pkl")
+        if cfg.normalize:
+            env.save(str(out / "sb3_vecnormalize.pkl"))
+        state_file.write_text(json.dumps(state))
+
+    if (out / "sb3_model.zip").exists() and state["history"]:
+        model = SAC.load(out / "sb3_model.zip", env=env, device="cpu")
+        model.load_replay_buffer(out / "sb3_buffer.pkl")
+        done = model.num_timesteps
+    else:
+        model = SAC(
+            "MultiInputPolicy",
+            env,
+            replay_buffer_class=HerReplayBuffer,
+            replay_buffer_kwargs={"n_sampled_goal": round(cfg.her_ratio / (1 - cfg.her_ratio)), "goal_selection_strategy": "future"},
+            learning_rate=cfg.lr,
+            buffer_size=cfg.capacity,
+            learning_starts=cfg.learning_starts,
+            batch_size=cfg.batch_size,
+            tau=cfg.tau,
+            gamma=cfg.gamma,
+            ent_coef=f"auto_{cfg.alpha_init}",
+            train_freq=(episode, "step"),
+            gradient_steps=int(round(cfg.utd * episode)),
+            policy_kwargs={"net_arch": list(cfg.hidden)},
+            seed=cfg.seed,
+            device="cpu",
+            verbose=0,
+        )
+        done = 0
+        state["history"].append({"steps": 0, "train_time_s": 0.0, "success": evaluate(model)})
+    if done < cfg.steps:
+        model.learn(cfg.steps - done, callback=Every(), reset_num_timesteps=False)
+    if cfg.checkpoint_every:
+        save(model)
+    return {"history": state["history"], "updates": int(model._n_updates)}
+
+
+# -- one run ----------------------------------------------------------------------------------
+
+
+def run_one(cfg, variant: str, time_limit: float | None) -> dict:
+    import torch
+
+    out = RUNS / f"{cfg.env}_{variant}_s{cfg.seed}"
+    start = time.perf_counter()
+    if variant == "sb3":
+        record = run_sb3(cfg, out, time_limit)
+    else:
+        import fetch_her
+
+        cfg.buffer = variant
+        run = fetch_her.Run(cfg, out if cfg.checkpoint_every else None)
+        if time_limit is not None:  # stop cleanly at the first checkpoint after the limit
+            cfg_steps = cfg.steps
+            while run.steps < cfg_steps and time.perf_counter() - start < time_limit:
+                run.cfg.steps = min(cfg_steps, run.steps + (cfg.checkpoint_every or cfg.eval_every))
+                run.train()
+            run.cfg.steps = cfg_steps
+        else:
+            run.train()
+        record = {"history": run.history, "updates": run.updates}
+        del run
+    gc.collect()
+    torch.set_num_threads(cfg.threads)
+    return record
+
+
+def cmd_run(args: argparse.Namespace) -> None:
+    import fetch_her
+
+    DATA.mkdir(parents=True, exist_ok=True)
+    for seed in args.seeds:
+        for variant in args.variants:
+            path = result_path(args.env, variant, seed)
+            if path.exists() and json.loads(path.read_text())["history"][-1]["steps"] >= args.steps:
+                print(f"{path.name}: done, skipped", flush=True)
+                continue
+            cfg = fetch_her.Config(
+                env=args.env, steps=args.steps, seed=seed, hidden=list(args.hidden), batch_size=args.batch_size,
+                slices=args.slices, lr=args.lr, gamma=args.gamma, tau=args.tau, utd=args.utd, alpha_init=args.alpha_init,
+                eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+                checkpoint_every=args.checkpoint_every, threads=1, normalize=not args.no_normalize,
+            )
+            record = run_one(cfg, variant, args.time_limit)
+            cfg_dict = {k: v for k, v in vars(cfg).items()}
+            cfg_dict["buffer"] = variant
+            path.write_text(json.dumps({"variant": variant, "config": cfg_dict, **record}, indent=1))
+            last = record["history"][-1]
+            print(f"wrote {path.relative_to(ROOT)}: {last}", flush=True)
+
+
+# -- figures and table ------------------------------------------------------------------------
+
+
+def load(env: str) -> dict[str, list[dict]]:
+    runs: dict[str, list[dict]] = {}
+    for variant in VARIANTS:
+        for path in sorted(DATA.glob(f"{env}_{variant}_s*.json")):
+            runs.setdefault(variant, []).append(json.loads(path.read_text()))
+    return runs
+
+
+def first_reaching(history: list[dict], level: float, key: str) -> float | None:
+    for row in history:
+        if row["success"] >= level:
+            return row[key]
+    return None
+
+
+def cmd_report(args: argparse.Namespace) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lines = ["| task | buffer | seeds | env steps | success at the end (per seed) | "
+             "first eval ≥ 95% (steps, per seed) | train time (s, mean) | steps/s |",
+             "|---|---|---|---|---|---|---|---|"]
+    for env in args.envs:
+        runs = load(env)
+        if not runs:
+            continue
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        for i, (variant, records) in enumerate(runs.items()):
+            color = f"C{i}"
+            for j, rec in enumerate(records):
+                h = rec["history"]
+                steps = [r["steps"] for r in h]
+                wall = [r["train_time_s"] for r in h]
+                succ = [r["success"] for r in h]
+                label = LABELS[variant] if j == 0 else None
+                axes[0].plot(steps, succ, color=color, alpha=0.8, label=label, marker=".")
+                axes[1].plot(wall, succ, color=color, alpha=0.8, label=label, marker=".")
+            steps_end = min(rec["history"][-1]["steps"] for rec in records)
+            ends = ", ".join(f"{rec['history'][-1]['success']:.2f}" for rec in records)
+            firsts = ", ".join(str(first_reaching(rec["history"], 0.95, "steps") or "–") for rec in records)
+            t = np.mean([rec["history"][-1]["train_time_s"] for rec in records])
+            rate = np.mean([rec["history"][-1]["steps"] / max(rec["history"][-1]["train_time_s"], 1e-9) for rec in records])
+            lines.append(f"| {env} | {LABELS[variant]} | {len(records)} | {steps_end:,} | {ends} | {firsts} | {t:.0f} | {rate:.0f} |")
+        axes[0].set_xlabel("env steps")
+        axes[1].set_xlabel("training wall time (s, evaluation excluded)")
+        for ax in axes:
+            ax.set_ylabel("success rate")
+            ax.set_ylim(-0.02, 1.02)
+            ax.grid(alpha=0.3)
+        axes[0].legend(fontsize=8, loc="lower right")
+        fig.suptitle(f"{env}: SAC + HER, one line per seed (1 torch thread, shared 2-core CPU)")
+        fig.tight_layout()
+        FIGURES.mkdir(parents=True, exist_ok=True)
+        name = FIGURES / f"fetch_{env.split('-')[0].removeprefix('Fetch').lower()}.png"
+        fig.savefig(name, dpi=110)
+        plt.close(fig)
+        print(f"wrote {name.relative_to(ROOT)}")
+    print("\n".join(lines))
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="train the variants (skips finished runs)")
+    r.add_argument("--env", default="FetchReach-v4")
+    r.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    r.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    r.add_argument("--steps", type=int, default=20_000)
+    r.add_argument("--hidden", nargs="+", type=int, default=[64, 64])
+    r.add_argument("--batch-size", type=int, default=256)
+    r.add_argument("--slices", type=int, default=32)
+    r.add_argument("--lr", type=float, default=1e-3)
+    r.add_argument("--gamma", type=float, default=0.95)
+    r.add_argument("--tau", type=float, default=0.005)
+    r.add_argument("--utd", type=float, default=0.5)
+    r.add_argument("--alpha-init", type=float, default=0.1)
+    r.add_argument("--eval-every", type=int, default=1_000)
+    r.add_argument("--eval-episodes", type=int, default=20)
+    r.add_argument("--checkpoint-every", type=int, default=0)
+    r.add_argument("--no-normalize", action="store_true", help="no running normalisation of the inputs")
+    r.add_argument("--time-limit", type=float, default=None, help="seconds per run, then stop at a checkpoint")
+    rep = sub.add_parser("report", help="figures and the markdown table")
+    rep.add_argument("--envs", nargs="+", default=["FetchReach-v4", "FetchPush-v4"])
+    args = p.parse_args(argv)
+    {"run": cmd_run, "report": cmd_report}[args.cmd](args)
+
+
+if __name__ == "__main__":
+    main()

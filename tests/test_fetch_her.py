@@ -1,0 +1,84 @@
+"""examples/fetch_her.py on FetchReach-v4: a few hundred env steps through the example's own
+code path (TorchRL GymEnv, Collector, SACLoss, the replay buffers), relabelled transitions
+checked against the env's own ``compute_reward``, and a checkpoint resumed.
+
+Needs the ``robotics`` extra (``pip install -e ".[robotics]"``); skipped without it.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("gymnasium_robotics")
+pytest.importorskip("mujoco")
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+import fetch_her  # noqa: E402
+
+
+def small(buffer: str, **kw) -> fetch_her.Config:
+    return fetch_her.Config(
+        steps=300, buffer=buffer, learning_starts=200, eval_every=100, eval_episodes=1,
+        hidden=[16, 16], batch_size=64, slices=8, capacity=10_000, **kw,
+    )
+
+
+@pytest.mark.parametrize("buffer", fetch_her.BUFFERS)
+def test_fetch_reach_relabelled_rewards_match_compute_reward(buffer):
+    run = fetch_her.Run(small(buffer))
+    history = run.train(log=False)
+    assert run.steps == 300 and run.episodes == 6
+    assert run.updates == 50  # utd 0.5 over the 100 steps after learning_starts
+    assert [row["steps"] for row in history] == [0, 100, 200, 300]
+    goal_env = run.env.base_env._env.unwrapped
+    stored = run.rb.storage[: len(run.rb)]
+    stored_goals = {tuple(g) for g in stored["desired_goal"].tolist()}
+    for _ in range(3):
+        batch = run.rb.sample()
+        assert batch.shape == torch.Size([64])
+        expected = goal_env.compute_reward(batch["next", "achieved_goal"].numpy(), batch["desired_goal"].numpy(), {})
+        assert np.array_equal(batch["next", "reward"].squeeze(-1).numpy(), expected.astype(np.float32))
+        assert torch.equal(batch["desired_goal"], batch["next", "desired_goal"])
+        relabelled = [tuple(g) not in stored_goals for g in batch["desired_goal"].tolist()]
+        assert 0.6 < np.mean(relabelled) <= 1.0  # her_ratio 0.8
+        # Fetch never terminates: done is the time limit alone, relabelled or not
+        assert not batch["next", "terminated"].any()
+        assert torch.equal(batch["next", "done"], batch["next", "truncated"])
+
+
+def test_relabelled_goals_are_future_goals_of_the_same_episode():
+    run = fetch_her.Run(small("ours"))
+    run.train(log=False)
+    stored = run.rb.storage[: len(run.rb)]
+    where = {}
+    for i, (traj, goal) in enumerate(zip(stored["collector", "traj_ids"].tolist(), stored["next", "achieved_goal"].tolist())):
+        where.setdefault(tuple(goal), []).append((traj, i % fetch_her.EPISODE_STEPS))
+    stored_goals = {tuple(g) for g in stored["desired_goal"].tolist()}
+    batch = run.rb.sample()
+    # the step of each sampled transition, from its observation (unique per stored step)
+    step_of = {tuple(o): i % fetch_her.EPISODE_STEPS for i, o in enumerate(stored["observation"].tolist())}
+    for goal, traj, obs in zip(batch["desired_goal"].tolist(), batch["collector", "traj_ids"].tolist(), batch["observation"].tolist()):
+        if tuple(goal) in stored_goals:
+            continue
+        assert any(t == traj and s >= step_of[tuple(obs)] for t, s in where[tuple(goal)])
+
+
+def test_checkpoint_resumes_where_it_stopped(tmp_path):
+    cfg = small("ours", checkpoint_every=100)
+    cfg.steps = 200
+    first = fetch_her.Run(cfg, tmp_path)
+    first.train(log=False)
+    assert (tmp_path / "state.pt").exists() and (tmp_path / "history.json").exists()
+    cfg2 = small("ours", checkpoint_every=100)
+    resumed = fetch_her.Run(cfg2, tmp_path)
+    assert resumed.steps == 200 and len(resumed.rb) == 200 and resumed.episodes == 4
+    resumed.train(log=False)
+    assert resumed.steps == 300 and resumed.updates == 50
+    assert [row["steps"] for row in resumed.history] == [0, 100, 200, 300]
+    ids = resumed.rb.storage[: len(resumed.rb)]["collector", "traj_ids"].unique()
+    assert ids.tolist() == list(range(6))  # one id per episode across the resume
