@@ -349,3 +349,18 @@ def test_ours_samples_after_the_storage_wraps():
         rb.extend(_episode(i).set(TRAJ, torch.full((5,), i)))
         batch = rb.sample()
         assert torch.equal(batch["next", "reward"], _reward(batch))
+
+
+def test_importing_the_relabeller_loads_nothing_of_the_lattice():
+    """A project that reuses the transform gets the transform: in a fresh interpreter,
+    ``msrs_torchrl.training.her`` loads no other module of the package, no Hydra, no SciPy."""
+    import subprocess
+    import sys
+
+    code = ("import sys, msrs_torchrl.training.her; "
+            "print(sorted(m for m in sys.modules if m.startswith('msrs_torchrl'))); "
+            "print([m for m in ('hydra', 'scipy', 'omegaconf') if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    loaded, heavy = out.stdout.strip().splitlines()
+    assert loaded == "['msrs_torchrl', 'msrs_torchrl.training', 'msrs_torchrl.training.her']"
+    assert heavy == "[]"
