@@ -6,7 +6,10 @@ A child forked from the test process, which has imported all of that already, st
 it redirects its stdout and stderr to a file, runs the script with ``runpy`` as ``__main__``
 (its own argument parsing and Hydra included) and exits with the script's status. Each child
 has one torch thread, its own timeout (then SIGKILL) and starts only from the main thread, so
-no lock of another thread is copied held.
+no lock of another thread is copied held. A script that starts processes of its own
+(multiprocessing workers, TorchRL's multi-process collectors) runs as ``Job(fresh=True)``: a new
+interpreter, as from a shell; forked from a test process that has run other tests, their
+workers have hung or failed to start.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import importlib
 import os
 import runpy
 import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -35,6 +39,7 @@ class Job:
     cwd: Path
     after: str | None = None
     fallback: list[str] = field(default_factory=lambda: ["--help"])
+    fresh: bool = False  # a new interpreter instead of a fork (scripts that start processes of their own)
 
 
 def _child(job: Job, args: list[str], out_path: str) -> None:  # pragma: no cover - runs in the child
@@ -83,6 +88,7 @@ def run_jobs(jobs: list[Job], parallel: int = 2) -> dict[str, tuple[int, str, fl
         importlib.import_module(module)
     pending = list(jobs)
     running: dict[int, tuple[Job, list[str], str, float]] = {}
+    procs: dict[int, subprocess.Popen] = {}  # the fresh interpreters among them
     done: dict[str, tuple[int, str, float, list[str]]] = {}
     tmp = tempfile.mkdtemp(prefix="forked-scripts-")
     try:
@@ -97,19 +103,34 @@ def run_jobs(jobs: list[Job], parallel: int = 2) -> dict[str, tuple[int, str, fl
                 out_path = os.path.join(tmp, f"{len(done) + len(running)}.out")
                 sys.stdout.flush()
                 sys.stderr.flush()
-                pid = os.fork()
-                if pid == 0:  # pragma: no cover - the child
-                    _child(job, args, out_path)
+                if job.fresh:
+                    env = {**os.environ, "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg", "PYTHONWARNINGS": "ignore"}
+                    with open(out_path, "w") as out:
+                        proc = subprocess.Popen([sys.executable, str(job.script), *args], cwd=job.cwd, env=env,
+                                                stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                    pid = proc.pid
+                    procs[pid] = proc
+                else:
+                    pid = os.fork()
+                    if pid == 0:  # pragma: no cover - the child
+                        _child(job, args, out_path)
                 running[pid] = (job, args, out_path, time.perf_counter())
             now = time.perf_counter()
             finished = {}
             for other, (job, _, _, began) in running.items():  # our children only
-                pid, status = os.waitpid(other, os.WNOHANG)
-                if pid:
-                    finished[other] = os.waitstatus_to_exitcode(status)
+                if other in procs:
+                    code = procs[other].poll()
+                else:
+                    pid, status = os.waitpid(other, os.WNOHANG)
+                    code = os.waitstatus_to_exitcode(status) if pid else None
+                if code is not None:
+                    finished[other] = code
                 elif now - began > job.timeout:
                     os.kill(other, signal.SIGKILL)
-                    os.waitpid(other, 0)
+                    if other in procs:
+                        procs.pop(other).wait()
+                    else:
+                        os.waitpid(other, 0)
                     finished[other] = None  # timed out
             for other, code in finished.items():
                 job, args, out_path, began = running.pop(other)

@@ -39,6 +39,8 @@ SCRIPTS = sorted(p for d in ("benchmarks", "experiments") for p in (ROOT / d).gl
 PEER = Path(os.environ.get("MSRS_SUNG_PEER", "/work/peers/sung"))
 PATHFINDER = Path(os.environ.get("MSRS_PATHFINDER", "/work/peers/pathfinder/build/Pathfinder"))
 HAVE_SB3 = all(importlib.util.find_spec(m) is not None for m in ("stable_baselines3", "sb3_contrib"))
+# Scripts that start processes of their own run in a new interpreter, not forked (tests/forked.py).
+STARTS_PROCESSES = {"astar_scaling.py", "parallel.py", "scaling.py"}
 TINY_TRAIN = ["modules=3", "epochs=2", "collector.episodes_per_epoch=8", "gradient_steps_per_epoch=4",
               "buffer.batch_size=32", "buffer.slice_len=8", "eval.goals=0", "logger.progress=false", "threads=1"]
 
@@ -109,7 +111,8 @@ def results(tmp_path_factory):
     ]
     for script in SCRIPTS:
         args, _, timeout = table[script.name]
-        jobs.append(Job(script.name, script, args, timeout, ROOT, after="evaluate.py" if script.name in needs_run else None))
+        jobs.append(Job(script.name, script, args, timeout, ROOT, after="evaluate.py" if script.name in needs_run else None,
+                        fresh=script.name in STARTS_PROCESSES))
     ran = run_jobs(jobs, parallel=2)
     train_rc, train_text, _, _ = ran.pop("train.py")
     eval_rc, eval_text, _, _ = ran.pop("evaluate.py")
