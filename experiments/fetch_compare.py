@@ -267,7 +267,7 @@ def cmd_report(args: argparse.Namespace) -> None:
             ax.set_ylabel("success rate")
             ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=8, loc="lower right")
+        axes[0].legend(fontsize=8, loc="center right")
         fig.suptitle(f"{env}: SAC + HER, one line per seed (1 torch thread, shared 2-core CPU)")
         fig.tight_layout()
         FIGURES.mkdir(parents=True, exist_ok=True)

@@ -79,7 +79,7 @@ def _commands():
     """Every ``python train.py|evaluate.py|plan.py ...`` line of a bash block, joined over
     backslash continuations, with its trailing comment removed."""
     for page in PAGES:
-        for info, body, start, _, skip in _blocks(page):
+        for info, body, _start, _, skip in _blocks(page):
             if info not in ("bash", "sh", "console") or skip:
                 continue
             for raw in body.replace("\\\n", " ").splitlines():

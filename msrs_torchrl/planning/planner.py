@@ -66,12 +66,12 @@ def _auto(start, goal, policy, beam_widths=(512, 4096), max_depth: int = 64, exa
         except PathNotFoundError:
             continue
     n = _check_single(start, None, "start", origin=True).shape[0]
-    if not exact or n > ASTAR_MAX_MODULES:
-        if n > ASTAR_MAX_MODULES:
-            raise PathNotFoundError(
-                f"policy search found no plan within {max_depth} moves at beam widths {list(beam_widths)}, and "
-                f"certified search plans up to {ASTAR_MAX_MODULES} modules ({n} here): try a wider beam or a larger max_depth"
-            )
+    if n > ASTAR_MAX_MODULES:
+        raise PathNotFoundError(
+            f"policy search found no plan within {max_depth} moves at beam widths {list(beam_widths)}, and "
+            f"certified search plans up to {ASTAR_MAX_MODULES} modules ({n} here): try a wider beam or a larger max_depth"
+        )
+    if not exact:
         raise PathNotFoundError(
             f"policy search found no plan within {max_depth} moves at beam widths {list(beam_widths)}; "
             "allow exact=True (certified search as the last resort) or a wider beam"

@@ -47,17 +47,6 @@ def policy_log_probs(policy, positions: torch.Tensor, goal: torch.Tensor, mask: 
     return logits
 
 
-def _best_per_state(hashes: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:
-    """Indices of the best-scoring entry of each distinct hash, best first."""
-    by_score = torch.argsort(scores, descending=True, stable=True)
-    by_hash = by_score[torch.argsort(hashes[by_score], stable=True)]
-    grouped = hashes[by_hash]
-    first = torch.ones_like(grouped, dtype=torch.bool)
-    first[1:] = grouped[1:] != grouped[:-1]
-    keep = by_hash[first]
-    return keep[torch.argsort(scores[keep], descending=True, stable=True)]
-
-
 def policy_search(policy, start, goal, beam_width: int = 64, max_depth: int = 64) -> list[int]:
     """A plan (global actions for ``start``'s module order) from ``start (n, 3)`` (module 0 at
     the origin) to ``goal`` (n cells containing the origin) by policy-guided beam search.
@@ -73,34 +62,9 @@ def policy_search(policy, start, goal, beam_width: int = 64, max_depth: int = 64
     n = start.shape[0]
     goal = _check_single(goal, n, "goal", origin=False)
     check_policy_modules(policy, n)
-    if bool(lattice.matches_goal(start, goal)):
-        return []
-    num_moves = lattice.num_actions(n) - 1  # the no-op never leads anywhere new
-    beam = start[None]
-    scores = torch.zeros(1)
-    seen = configuration_hash(beam, labelled=False)
-    parents: list[torch.Tensor] = []  # per level: the beam index each entry came from
-    moves: list[torch.Tensor] = []  # per level: the action that led to it
-    for _ in range(max_depth):
-        mask = lattice.valid_action_mask(beam)
-        log_probs = policy_log_probs(policy, beam, goal, mask)[:, :num_moves]
-        parent, action = mask[:, :num_moves].nonzero(as_tuple=True)
-        successors = lattice.apply_actions(beam[parent], action)
-        candidate_scores = scores[parent] + log_probs[parent, action]
-        reached = lattice.matches_goal(successors, goal.expand_as(successors))
-        if reached.any():
-            best = torch.where(reached, candidate_scores, -torch.inf).argmax()
-            return _trace(parents, moves, int(parent[best])) + [int(action[best])]
-        hashes = configuration_hash(successors, labelled=False)
-        new = ~torch.isin(hashes, seen)
-        index = new.nonzero().squeeze(-1)
-        if index.numel() == 0:
-            break
-        keep = index[_best_per_state(hashes[index], candidate_scores[index])][:beam_width]
-        seen = torch.cat([seen, hashes[keep]])
-        parents.append(parent[keep])
-        moves.append(action[keep])
-        beam, scores = successors[keep], candidate_scores[keep]
+    plan = _search_chunk(policy, start[None], goal[None], beam_width, max_depth)[0]
+    if plan is not None:
+        return plan
     raise PathNotFoundError(
         f"policy search found no plan within {max_depth} moves (beam width {beam_width}); "
         "try a wider beam, a larger max_depth, or method='exact'"
@@ -108,9 +72,9 @@ def policy_search(policy, start, goal, beam_width: int = 64, max_depth: int = 64
 
 
 def _best_per_owned_state(owner: torch.Tensor, hashes: torch.Tensor, scores: torch.Tensor, width: int) -> torch.Tensor:
-    """:func:`_best_per_state` within each owner (a pair of :func:`policy_search_batch`), and
-    the ``width`` best of each owner: indices ordered by owner, then best first, with the same
-    ties as :func:`_best_per_state` on that owner's entries alone."""
+    """Per owner (a pair of the search), the best-scoring entry of each distinct hash, and of
+    those the ``width`` best: indices ordered by owner, then best first (ties: by hash, then
+    by position), so that one owner's entries come out the same whatever the other owners."""
     by_score = torch.argsort(scores, descending=True, stable=True)
     by_hash = by_score[torch.argsort(hashes[by_score], stable=True)]
     by_owner = by_hash[torch.argsort(owner[by_hash], stable=True)]
@@ -129,20 +93,21 @@ def _best_per_owned_state(owner: torch.Tensor, hashes: torch.Tensor, scores: tor
 
 
 def _search_chunk(policy, starts: torch.Tensor, goals: torch.Tensor, beam_width: int, max_depth: int) -> list:
-    """:func:`policy_search_batch` on one chunk of pairs (already checked)."""
+    """The beam search of :func:`policy_search` on a chunk of pairs (already checked) at once:
+    a plan per pair, or None."""
     count, n = starts.shape[0], starts.shape[1]
     results: list = [None] * count
     at_goal = lattice.matches_goal(starts, goals)
     for i in at_goal.nonzero().squeeze(-1).tolist():
         results[i] = []
-    num_moves = lattice.num_actions(n) - 1
+    num_moves = lattice.num_actions(n) - 1  # the no-op never leads anywhere new
     active = (~at_goal).nonzero().squeeze(-1)
     beam, owner = starts[active], active
     scores = torch.zeros(len(active))
     mix = 0x9E3779B97F4A7C15 - (1 << 64)  # odd: pair index and state hash into one key
     seen = configuration_hash(beam, labelled=False) + owner * mix
-    parents: list[torch.Tensor] = []
-    moves: list[torch.Tensor] = []
+    parents: list[torch.Tensor] = []  # per level: the beam index each entry came from
+    moves: list[torch.Tensor] = []  # per level: the action that led to it
     for _ in range(max_depth):
         if beam.shape[0] == 0:
             break
