@@ -12,6 +12,9 @@ Fetch's own rule, vectorised NumPy, through :class:`GoalEnvReward` (no MuJoCo ne
   episodes (1,600 steps) and :class:`HindsightRelabel` keeps 256 of them, 80% relabelled;
 - ``ours (no cache)``: the same with ``SliceSampler(cache_values=False)``, which re-reads every
   trajectory id in the storage on each sample;
+- ``ours, paired``: a ``ReplayBuffer`` whose :class:`HindsightSampler` draws 256 transitions
+  and a future step of each one's trajectory (512 rows), relabelled by
+  ``HindsightRelabel(paired=True)``, which returns the 256;
 - ``ours, slices of 8``: a ``TensorDictReplayBuffer`` of 32 slices of 8 steps, relabelled in
   place (no ``keep``).
 
@@ -45,6 +48,7 @@ from torchrl.data import (
 )
 
 from msrs_torchrl.training.her import GoalEnvReward, HindsightRelabel
+from msrs_torchrl.training.her_sampler import HindsightSampler
 
 STEPS = 50
 TRAJ = ("collector", "traj_ids")
@@ -110,6 +114,12 @@ def buffers(capacity: int, batch: int, slices: int) -> dict[str, ReplayBuffer]:
             sampler=SliceSampler(slice_len=STEPS, traj_key=TRAJ, truncated_key=None, strict_length=False),
             batch_size=slices * STEPS,
             transform=HindsightRelabel(GoalEnvReward(rule), keep=batch),
+        ),
+        "ours, paired": ReplayBuffer(
+            storage=LazyTensorStorage(capacity),
+            sampler=HindsightSampler(),
+            batch_size=batch,
+            transform=HindsightRelabel(GoalEnvReward(rule), paired=True),
         ),
         "ours, slices of 8": TensorDictReplayBuffer(
             storage=LazyTensorStorage(capacity),

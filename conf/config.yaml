@@ -7,7 +7,7 @@ defaults:
   - train_schema          # the structured schema (registered by msrs_torchrl.config)
   - _self_                # the values below, then the reward and the preset on top of them
   - reward: paper         # conf/reward/: paper (the spec's shaped reward) or sparse (no shaping)
-  - modules: "4"          # preset: 4 and 6 (the paper), 8, 10, 14 (ours), 3 (small, for tests)
+  - modules: "4"          # preset: 4 and 6 (the paper), 8, 10, 14, 20 (ours), 3 (small, for tests)
 
 seed: 0                   # seeds torch, the environments' generator and the replay buffer
 device: cpu               # cpu, cuda or cuda:i; nothing requires a GPU

@@ -22,6 +22,9 @@ The buffer (``--buffer ours``): a ``SliceSampler`` draws ``--slices`` whole epis
 episodes are always 50 steps, ended by the time limit), the transform relabels 80% of the
 transitions with "future" goals from the rest of the episode and returns ``--batch-size`` of
 them drawn among all sampled steps, so a batch holds transitions of many episodes.
+``--buffer ours-paired``: :class:`HindsightSampler` draws ``--batch-size`` single transitions
+and for each a future step of its episode, whose achieved goal ``HindsightRelabel(paired=True)``
+relabels it with (the faster buffer: two stored rows read a transition).
 """
 
 from __future__ import annotations
@@ -46,10 +49,11 @@ from torchrl.objectives import SACLoss, SoftUpdate
 
 # The one piece of this project; importing it imports the msrs_torchrl package (see README).
 from msrs_torchrl.training.her import GoalEnvReward, HindsightRelabel
+from msrs_torchrl.training.her_sampler import HindsightSampler
 
 EPISODE_STEPS = 50  # every Fetch task: 50 steps, ended by the time limit only
 TRAJ_KEY = ("collector", "traj_ids")
-BUFFERS = ("ours", "torchrl", "torchrl-next")
+BUFFERS = ("ours", "ours-paired", "torchrl", "torchrl-next")
 
 
 @dataclass
@@ -57,7 +61,7 @@ class Config:
     env: str = "FetchReach-v4"
     steps: int = 20_000  # env steps of training
     seed: int = 0
-    buffer: str = "ours"  # ours | torchrl | torchrl-next
+    buffer: str = "ours"  # ours | ours-paired | torchrl | torchrl-next
     hidden: list[int] = field(default_factory=lambda: [64, 64])
     batch_size: int = 256
     slices: int = 32  # ours: whole episodes sampled per batch (batch_size drawn among them)
@@ -182,7 +186,8 @@ def make_agent(env: TransformedEnv, cfg: Config) -> tuple[ProbabilisticActor, SA
 
 
 def make_buffer(cfg: Config, env: TransformedEnv) -> ReplayBuffer:
-    """``ours``: a SliceSampler of whole episodes + :class:`HindsightRelabel`; ``torchrl`` /
+    """``ours``: a SliceSampler of whole episodes + :class:`HindsightRelabel`; ``ours-paired``:
+    :class:`HindsightSampler` + ``HindsightRelabel(paired=True)``; ``torchrl`` /
     ``torchrl-next``: TorchRL's ``HERReplayBuffer`` over single transitions."""
     storage = LazyTensorStorage(cfg.capacity)
     if cfg.buffer == "ours":
@@ -200,6 +205,14 @@ def make_buffer(cfg: Config, env: TransformedEnv) -> ReplayBuffer:
             ),
             batch_size=cfg.slices * EPISODE_STEPS,
             transform=relabel,
+        )
+    if cfg.buffer == "ours-paired":
+        # single transitions, each with a future step of its episode: two rows read a transition
+        return ReplayBuffer(
+            storage=storage,
+            sampler=HindsightSampler("future", traj_key=TRAJ_KEY),
+            batch_size=cfg.batch_size,
+            transform=HindsightRelabel(GoalEnvReward(env), her_ratio=cfg.her_ratio, paired=True),
         )
     if cfg.buffer in ("torchrl", "torchrl-next"):
         achieved = "achieved_goal" if cfg.buffer == "torchrl" else ("next", "achieved_goal")

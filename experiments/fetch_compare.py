@@ -7,6 +7,8 @@ and is evaluated the same way (``--eval-episodes`` deterministic episodes every
 
 - ``ours``: ``examples/fetch_her.py`` with :class:`HindsightRelabel` (SliceSampler of whole
   episodes, 256 transitions kept among them, reward and termination from the env);
+- ``ours-paired``: the same with :class:`HindsightSampler` (256 single transitions, each with
+  a future step of its episode) and ``HindsightRelabel(paired=True)``;
 - ``torchrl``: the same agent with ``torchrl.data.HERReplayBuffer`` (default keys: "future"
   goals read from the root ``achieved_goal``);
 - ``torchrl-next``: the same with ``achieved_goal_key=("next", "achieved_goal")``;
@@ -43,9 +45,10 @@ sys.path.insert(0, str(ROOT / "examples"))
 DATA = ROOT / "docs" / "results-data" / "fetch"
 FIGURES = ROOT / "docs" / "figures"
 RUNS = ROOT / "runs" / "fetch"
-VARIANTS = ("ours", "torchrl", "torchrl-next", "sb3")
+VARIANTS = ("ours", "ours-paired", "torchrl", "torchrl-next", "sb3")
 LABELS = {
     "ours": "HindsightRelabel (ours)",
+    "ours-paired": "HindsightSampler + HindsightRelabel(paired) (ours)",
     "torchrl": "torchrl HERReplayBuffer (default keys)",
     "torchrl-next": 'torchrl HERReplayBuffer (("next", "achieved_goal"))',
     "sb3": "SB3 SAC + HerReplayBuffer",

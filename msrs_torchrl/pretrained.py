@@ -102,6 +102,8 @@ MODELS: tuple[PretrainedModel, ...] = (
            {"paper": (4, 6, 8, 9, 10), "general": (8,)}, {"paper": (6, 8, 9)}),
     _model("factorised10_paper.pt", "factorised", (4, 6, 8, 10), "paper", 0,
            {"paper": (10,), "general": (10,)}, {"paper": (10,)}),
+    _model("factorised14_paper.pt", "factorised", (4, 6, 8, 10, 14), "paper", 0,
+           {"paper": (14,)}, {"paper": (14,)}),
 )
 
 

@@ -51,8 +51,9 @@ def test_fetch_reach_relabelled_rewards_match_compute_reward(buffer):
         assert torch.equal(batch["next", "done"], batch["next", "truncated"])
 
 
-def test_relabelled_goals_are_future_goals_of_the_same_episode():
-    run = fetch_her.Run(small("ours"))
+@pytest.mark.parametrize("buffer", ["ours", "ours-paired"])
+def test_relabelled_goals_are_future_goals_of_the_same_episode(buffer):
+    run = fetch_her.Run(small(buffer))
     run.train(log=False)
     stored = run.rb.storage[: len(run.rb)]
     where = {}

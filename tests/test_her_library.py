@@ -30,7 +30,9 @@ from torchrl.envs import EnvBase, StepCounter, TransformedEnv
 from torchrl.envs.libs.gym import GymWrapper
 
 from msrs_torchrl.training import her as her_module
+from msrs_torchrl.training import her_sampler as her_sampler_module
 from msrs_torchrl.training.her import GoalEnvReward, HindsightRelabel
+from msrs_torchrl.training.her_sampler import HindsightSampler
 
 RADIUS = 0.1
 MAX_STEPS = 20
@@ -276,6 +278,134 @@ def test_docstring_examples_run():
     assert result.attempted >= 10 and result.failed == 0
 
 
+# -- HindsightSampler + HindsightRelabel(paired=True) ------------------------------------------
+
+
+def paired_buffer(data: TensorDictBase, sampler: HindsightSampler, relabel: HindsightRelabel, batch: int, capacity: int | None = None):
+    rb = ReplayBuffer(storage=LazyTensorStorage(capacity or len(data)), sampler=sampler, batch_size=batch, transform=relabel)
+    rb.extend(data)
+    return rb
+
+
+@pytest.mark.parametrize("strategy", ["future", "final", "episode"])
+def test_hindsight_sampler_pairs_steps_of_the_same_piece(data, strategy):
+    """The second half of a sample is, row by row, a step of the first half's trajectory piece
+    placed as the strategy says; every admissible offset of "future" is drawn."""
+    rb = ReplayBuffer(storage=LazyTensorStorage(len(data)), sampler=HindsightSampler(strategy), batch_size=512,
+                      generator=torch.Generator().manual_seed(0))
+    rb.extend(data)
+    traj = data[TRAJ]
+    done = data["next", "done"].squeeze(-1)
+    offsets = set()
+    for _ in range(20):
+        index = rb._sampler.sample(rb._storage, 512)[0]
+        t, g = index[:512], index[512:]
+        assert torch.equal(traj[t], traj[g])  # same trajectory
+        lo, hi = torch.minimum(t, g), torch.maximum(t, g)
+        for a, b in zip(lo.tolist(), hi.tolist()):
+            assert not done[a:b].any()  # no episode end between them: the same piece
+        if strategy == "future":
+            assert (g >= t).all()
+            offsets |= set((g - t).tolist())
+        if strategy == "final":
+            assert (done[g] | (g == len(data) - 1) | (traj[(g + 1).clamp(max=len(data) - 1)] != traj[g])).all()
+    if strategy == "future":
+        assert offsets == set(range(MAX_STEPS))  # 0 (its own goal) to the whole episode
+
+
+def test_paired_relabelling_matches_its_goal_steps(data):
+    relabel = HindsightRelabel(PointGoalEnv.reward_fn, paired=True, generator=torch.Generator().manual_seed(1))
+    rb = paired_buffer(data, HindsightSampler(), relabel, 256)
+    rb._sampler._rng = torch.Generator().manual_seed(2)
+    sources = goal_sources(data)
+    stored_goals = {tuple(g) for g in data["desired_goal"].tolist()}
+    relabelled = 0
+    for _ in range(5):
+        batch = rb.sample()
+        assert batch.shape == torch.Size([256])
+        reward, terminated = PointGoalEnv.reward_fn(batch)
+        assert torch.equal(batch["next", "reward"], reward)
+        assert torch.equal(batch["next", "terminated"], terminated)
+        assert torch.equal(batch["next", "done"], terminated | batch["next", "truncated"])
+        assert torch.equal(batch["desired_goal"], batch["next", "desired_goal"])
+        for goal, traj, step in zip(batch["desired_goal"].tolist(), batch[TRAJ].tolist(), batch["step_count"].squeeze(-1).tolist()):
+            if tuple(goal) in stored_goals:
+                continue
+            relabelled += 1
+            assert any(t == traj and s >= step for t, s in sources[tuple(goal)])
+    assert 0.7 < relabelled / (5 * 256) < 0.9  # her_ratio 0.8
+
+
+def test_hindsight_sampler_follows_writes_and_wraps():
+    """Pieces are recomputed after every write; once the storage wraps, goals still come from
+    the transition's own episode."""
+    rb = ReplayBuffer(storage=LazyTensorStorage(12), sampler=HindsightSampler(), batch_size=64,
+                      transform=HindsightRelabel(_reward, her_ratio=1.0, paired=True))
+    for i in range(5):
+        rb.extend(_episode(i).set(TRAJ, torch.full((5,), i)))
+        batch = rb.sample()
+        assert torch.equal(batch["next", "reward"], _reward(batch))
+        # goals are 100 i + 1 ... 100 i + 5 for episode i: never another episode's
+        assert ((batch["desired_goal"] // 100) == batch[TRAJ].unsqueeze(-1)).all()
+        assert (batch["desired_goal"] >= batch["next", "achieved_goal"]).all()  # "future"
+
+
+def test_hindsight_sampler_updates_pieces_around_writes_as_a_full_pass_would():
+    """The pieces kept after each write (recomputed around the written slots only) equal a full
+    recomputation, over random episode lengths, writes that end mid-episode, and wrap-around."""
+    gen = torch.Generator().manual_seed(0)
+    storage = LazyTensorStorage(97)
+    rb = ReplayBuffer(storage=storage, sampler=HindsightSampler(), batch_size=8)
+    traj, step = 0, 0
+    for _ in range(60):
+        k = int(torch.randint(1, 30, (1,), generator=gen))
+        ids, done = [], []
+        for _ in range(k):
+            ids.append(traj)
+            step += 1
+            end = bool(torch.rand(1, generator=gen) < 0.15)
+            done.append(end)
+            if end:
+                traj, step = traj + 1, 0
+        ids = torch.tensor(ids)
+        batch = TensorDict({TRAJ: ids, ("next", "done"): torch.tensor(done).unsqueeze(-1),
+                            "x": torch.zeros(k)}, [k])
+        rb.extend(batch)
+        rb.sample()
+        kept = rb._sampler
+        full = HindsightSampler()
+        full._pieces(storage, len(storage))
+        assert torch.equal(kept._start, full._start) and torch.equal(kept._end, full._end)
+
+
+def test_paired_mode_refuses_what_it_cannot_read(data):
+    with pytest.raises(ValueError, match="exclude"):
+        HindsightRelabel(PointGoalEnv.reward_fn, paired=True, keep=8)
+    with pytest.raises(ValueError, match="unknown strategy"):
+        HindsightSampler("random")
+    relabel = HindsightRelabel(PointGoalEnv.reward_fn, paired=True)
+    with pytest.raises(ValueError, match="2 b rows"):
+        relabel(data[:7].clone())
+    with pytest.raises(ValueError, match="not from the first half's trajectories"):
+        relabel(data[:100].clone())  # slices of a SliceSampler, not pairs
+    empty = ReplayBuffer(storage=LazyTensorStorage(10), sampler=HindsightSampler(), batch_size=4)
+    with pytest.raises(RuntimeError):
+        empty.sample()
+    no_ids = ReplayBuffer(storage=LazyTensorStorage(10), sampler=HindsightSampler(), batch_size=4)
+    no_ids.extend(_episode(0))
+    with pytest.raises(KeyError, match="traj_key"):
+        no_ids.sample()
+    flat = ReplayBuffer(storage=LazyTensorStorage(10, ndim=2), sampler=HindsightSampler(), batch_size=4)
+    flat.extend(torch.stack([_episode(0).set(TRAJ, torch.zeros(5, dtype=torch.long))] * 2))
+    with pytest.raises(ValueError, match="1-D storage"):
+        flat.sample()
+
+
+def test_sampler_docstring_example_runs():
+    result = doctest.testmod(her_sampler_module, optionflags=doctest.ELLIPSIS, verbose=False)
+    assert result.attempted >= 5 and result.failed == 0
+
+
 # -- torchrl's HERReplayBuffer (0.14.1), minimal reproductions ---------------------------------
 
 
@@ -357,10 +487,10 @@ def test_importing_the_relabeller_loads_nothing_of_the_lattice():
     import subprocess
     import sys
 
-    code = ("import sys, msrs_torchrl.training.her; "
+    code = ("import sys, msrs_torchrl.training.her, msrs_torchrl.training.her_sampler; "
             "print(sorted(m for m in sys.modules if m.startswith('msrs_torchrl'))); "
             "print([m for m in ('hydra', 'scipy', 'omegaconf') if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     loaded, heavy = out.stdout.strip().splitlines()
-    assert loaded == "['msrs_torchrl', 'msrs_torchrl.training', 'msrs_torchrl.training.her']"
+    assert loaded == "['msrs_torchrl', 'msrs_torchrl.training', 'msrs_torchrl.training.her', 'msrs_torchrl.training.her_sampler']"
     assert heavy == "[]"

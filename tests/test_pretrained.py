@@ -109,3 +109,15 @@ def test_pretrained_ten_module_policy():
     assert policy.num_modules == 10
     _, result = from_the_line(policy, 10, 100, policy.config["env"]["max_steps"], "loop_free", seed=5)
     assert result.success_rate >= 0.95
+
+
+def test_pretrained_fourteen_module_policy():
+    """pretrained/factorised14_paper.pt (the 14-module stage, continued from factorised10_paper.pt):
+    measured 88.0% sampled on the 200 goals of its run's final check and 96% on the 100 pairs
+    of the zero-shot table (docs/large-n.md); these 60 seeded goals give 90.0%, and the floor
+    leaves about 3 standard deviations of sampling noise on 60 goals below the 88% measured."""
+    torch.set_num_threads(1)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised14_paper.pt")
+    assert policy.num_modules == 14 and policy.config["env"]["max_steps"] == 80
+    _, result = from_the_line(policy, 14, 60, 80, "sampled", seed=5)
+    assert result.success_rate >= 0.75

@@ -81,6 +81,7 @@ def cases(tmp: Path) -> dict[str, tuple[list[str], str | None, int]]:
                      None, 120),
         "results_table.py": ([f"{run}:{ev}"], "| modules |", 60),
         "scaling.py": (["--modules", "4", "--goals", "1", "--time-limit", "5", "--out", str(tmp)], None, 60),
+        "scaling_summary.py": (["--figure", str(tmp / "scaling_summary.png")], "| modules | exact (A*) |", 60),
         "search_beam.py": (["--checkpoint", "pretrained/mlp4_paper.pt", "--pairs", "2", "--widths", "1", "2",
                             "--max-depth", "6", "--threads", "1", "--out", str(tmp / "search_beam.png")],
                            "ms/plan", 60),

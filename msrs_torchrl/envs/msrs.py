@@ -20,7 +20,7 @@ START_MODES = (*lattice.START_SAMPLERS, "given")
 INVALID_ACTION_MODES = ("raise", "noop")
 
 #: Episode horizons of the presets (``conf/modules/*.yaml``; a test keeps the two equal).
-DEFAULT_MAX_STEPS = {3: 10, 4: 16, 6: 25, 8: 36, 10: 45, 14: 80}
+DEFAULT_MAX_STEPS = {3: 10, 4: 16, 6: 25, 8: 36, 10: 45, 14: 80, 20: 160}
 
 
 def default_max_steps(num_modules: int) -> int:

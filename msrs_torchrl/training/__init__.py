@@ -1,6 +1,7 @@
 """Learning: goal-conditioned discrete SAC with hindsight relabelling and action masking.
 
 * :mod:`.her` -- :class:`HindsightRelabel`, a HER transform for TorchRL replay buffers;
+* :mod:`.her_sampler` -- :class:`HindsightSampler`, transitions paired with their goal steps;
 * :mod:`.buffers` -- :func:`make_her_replay_buffer`, the one factory of relabelled slice buffers;
 * :mod:`.demonstrations` -- exact-planner play as a TensorDict policy, and behaviour cloning;
 * :mod:`.factories` -- environment, networks, loss, buffers, optimisers, collector from a config;
@@ -22,7 +23,7 @@ _EXPORTS = {
     "as_rows": "factories", "make_buffer": "factories", "make_collector": "factories", "make_demo_buffer": "factories",
     "make_env": "factories", "make_loss": "factories", "make_models": "factories", "make_optimizers": "factories",
     "make_worker_env": "factories", "shutdown_collector": "factories", "worker_seed": "factories",
-    "STRATEGIES": "her", "HindsightRelabel": "her",
+    "STRATEGIES": "her", "HindsightRelabel": "her", "GoalEnvReward": "her", "HindsightSampler": "her_sampler",
     "final_check": "loop", "train": "loop", "training_stats": "loop",
     "SACUpdate": "update",
 }
@@ -44,6 +45,8 @@ __all__ = [
     "build_training",
     "Training",
     "HindsightRelabel",
+    "HindsightSampler",
+    "GoalEnvReward",
     "STRATEGIES",
     "make_her_replay_buffer",
     "tag_rows",

@@ -215,6 +215,9 @@ def _collect_demos(cfg: DictConfig, seed: int) -> tuple[TensorDictBase, dict]:
 
         guide = load_policy(cfg.network.init_from, device="cpu", num_modules=cfg.env.num_modules)
         planner = search_planner(guide, cfg.demos.beam_width, max_depth=cfg.env.max_steps)
+    how = f"policy search (beam {cfg.demos.beam_width})" if planner is not None else "exact search"
+    log.info("planning demonstrations: %d environments x %d steps by %s (kept in checkpoints/demos.pt)",
+             cfg.demos.rows, cfg.env.max_steps, how)
     start = time.perf_counter()
     data = collect_demonstrations(env, cfg.env.max_steps, planner=planner)
     seconds = time.perf_counter() - start

@@ -181,6 +181,13 @@ class HindsightRelabel(Transform):
             transform and fails on the new shape. A batch of no more than ``keep``
             transitions is returned whole. Default ``None``: the batch is returned whole,
             relabelled in place.
+        paired: the batch is ``2 b`` rows laid out as
+            :class:`~msrs_torchrl.training.her_sampler.HindsightSampler` returns them: ``b``
+            transitions, then for each the step whose ``("next", achieved_goal)`` is its
+            hindsight goal (the sampler's ``strategy`` chose it; this transform's is not used).
+            The first ``b`` rows are returned, ``her_ratio`` of them relabelled. Goals and
+            trajectory ids are checked to pair up. Use it in a plain ``ReplayBuffer``, as for
+            ``keep`` (which it excludes). Default ``False``.
 
     Raises:
         ValueError: ``her_ratio`` outside ``[0, 1]``, an unknown ``strategy``; at sample time a
@@ -256,6 +263,7 @@ class HindsightRelabel(Transform):
         generator: torch.Generator | None = None,
         terminated_fn: TerminatedFn | None = None,
         keep: int | None = None,
+        paired: bool = False,
     ) -> None:
         super().__init__(in_keys=[], out_keys=[])
         if not callable(reward_fn):
@@ -286,6 +294,9 @@ class HindsightRelabel(Transform):
         self.generator = generator
         self.terminated_fn = terminated_fn
         self.keep = None if keep is None else int(keep)
+        self.paired = bool(paired)
+        if self.paired and self.keep is not None:
+            raise ValueError("keep and paired exclude each other: a paired batch returns its first half")
         self._sampler_checked = False  # the first relabelled batch is checked for slices
 
     # -- replay-buffer interface ------------------------------------------------------------
@@ -295,7 +306,7 @@ class HindsightRelabel(Transform):
         a new 1-D batch of ``keep`` transitions drawn from it (relabelled) instead."""
         if tensordict.ndim == 0:
             raise ValueError("HindsightRelabel needs a batch with at least one dimension, got a 0-dim tensordict")
-        if tensordict.numel() == 0 or (self.her_ratio == 0.0 and self.keep is None):
+        if tensordict.numel() == 0 or (self.her_ratio == 0.0 and self.keep is None and not self.paired):
             return tensordict
         flat = tensordict if tensordict.ndim == 1 else tensordict.reshape(-1)
         n = flat.shape[0]
@@ -312,7 +323,10 @@ class HindsightRelabel(Transform):
 
         device = next_ag.device
         rows = None  # flat index of every returned transition (None: all, in order)
-        if self.keep is not None and self.keep < n:
+        if self.paired:
+            rows = self._pair_rows(flat, n)
+            out = flat[: rows.shape[0]]  # a fresh gather from the storage: written in place
+        elif self.keep is not None and self.keep < n:
             rows = torch.randperm(n, generator=self.generator, device=device)[: self.keep]
             out = flat[rows]  # a new batch; the sampled one is left as it is
         else:
@@ -323,11 +337,14 @@ class HindsightRelabel(Transform):
         if pos.numel() == 0:
             return out
         idx = pos if rows is None else rows[pos]  # the same transitions in ``flat``
-        seg_start, seg_end = self._segments(flat, tensordict.shape[-1], next_ag)
-        if not self._sampler_checked:
-            self._sampler_checked = True
-            self._warn_without_slices(flat, seg_start, seg_end)
-        src = self._goal_steps(idx, seg_start[idx], seg_end[idx])
+        if self.paired:
+            src = idx + m  # the sampler's goal step of row i is row m + i
+        else:
+            seg_start, seg_end = self._segments(flat, tensordict.shape[-1], next_ag)
+            if not self._sampler_checked:
+                self._sampler_checked = True
+                self._warn_without_slices(flat, seg_start, seg_end)
+            src = self._goal_steps(idx, seg_start[idx], seg_end[idx])
 
         new_goal = next_ag[src].to(goal.dtype)
         out_flat = out if out.ndim == 1 else out.reshape(-1)
@@ -397,7 +414,7 @@ class HindsightRelabel(Transform):
         return (
             f"{type(self).__name__}(strategy={self.strategy!r}, her_ratio={self.her_ratio}, "
             f"desired_goal_key={self.desired_goal_key!r}, achieved_goal_key={self.achieved_goal_key!r}, "
-            f"traj_key={self.traj_key!r}, keep={self.keep})"
+            f"traj_key={self.traj_key!r}, keep={self.keep}, paired={self.paired})"
         )
 
     # -- internals ------------------------------------------------------------------------
@@ -412,6 +429,23 @@ class HindsightRelabel(Transform):
                 "Store it with every transition or pass the right key to HindsightRelabel."
             )
         return value
+
+    def _pair_rows(self, flat: TensorDictBase, n: int) -> torch.Tensor:
+        """The first half's rows of a paired batch, after checking that its halves pair up."""
+        if n % 2:
+            raise ValueError(
+                f"HindsightRelabel(paired=True) needs a batch of 2 b rows (transitions, then their goal "
+                f"steps, as HindsightSampler samples them), got {n} rows"
+            )
+        b = n // 2
+        if self.traj_key is not None:
+            traj = _rows(flat.get(self.traj_key), n)
+            if not bool((traj[:b] == traj[b:]).all()):
+                raise ValueError(
+                    "HindsightRelabel(paired=True): the second half of the batch is not from the first "
+                    "half's trajectories; sample with HindsightSampler"
+                )
+        return torch.arange(b, device=flat.device)
 
     def _segments(
         self, flat: TensorDictBase, row_len: int, next_ag: torch.Tensor

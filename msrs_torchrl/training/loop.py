@@ -165,6 +165,8 @@ def _train(cfg: DictConfig, run_dir: Path, resume_state: dict | None, on_epoch, 
     run_dir = Path(run_dir)
     device = cfg.device
     done_epochs = resume_state["counters"]["epoch"] if resume_state is not None else 0
+    if cfg.threads:  # train.py sets them too; a caller of train() gets what its config says
+        torch.set_num_threads(cfg.threads)
     logger = make_logger(cfg, run_dir, done_epochs)  # Logger
     log.info("device %s, %d torch threads, %d collector worker(s)", device, torch.get_num_threads(), cfg.collector.workers)
     # Seed, env, model, loss, buffers, optimisers and the gradient step, as every benchmark builds them

@@ -1,0 +1,178 @@
+"""One scaling table and figure from 4 to 50 modules: exact search, the policy alone, policy
+search and the classical planner, from the measured rows the other experiments wrote.
+
+    python experiments/scaling_summary.py                      # the table (Markdown) and the figure
+    python experiments/scaling_summary.py --learned docs/results-data/large_n/m20_stage.json
+
+Sources (all measured on this project's 2-core CPU with one torch thread; see each page):
+
+- ``docs/figures/scaling_astar.json`` (``experiments/scaling.py``, 4-11 modules, 20 line ->
+  growth goals each): A* (exact), the policy alone (loop-free greedy) and policy search with
+  ``factorised10_paper.pt``;
+- ``docs/results-data/large_n/zero_shot_*.json`` (``experiments/large_n_planning.py``, 14-50
+  modules, line -> growth goals): the same policy file, zero-shot there;
+- ``--learned`` files: rows of the same script with a policy trained at those sizes;
+- ``docs/results-data/classical_peer*.json`` (``experiments/classical_peer.py``): Sung et
+  al.'s planner (2015 version) against our policy search on the random start -> growth goal
+  pairs it accepts (8, 10, 14 and 20 modules).
+
+Moves are over the lower bound ``planning.moves_lower_bound`` (or the exact optimum where the
+source has it); times are seconds per plan (median where the source has it, else mean).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+ASTAR = ROOT / "docs" / "figures" / "scaling_astar.json"
+LARGE_N = sorted((ROOT / "docs" / "results-data" / "large_n").glob("zero_shot_[0-9]*.json"))
+PEER = [ROOT / "docs" / "results-data" / f for f in ("classical_peer_8_10.json", "classical_peer_14.json", "classical_peer_20.json")]
+TRAINING_MIN = {"factorised10_paper.pt": 98.0}  # pretrained/README.md: the four stages 4 -> 10
+
+
+def _rows_small(path: Path) -> list[dict]:
+    """Exact, policy alone and policy search at 4-11 modules (line -> growth goals)."""
+    out = []
+    for r in json.loads(path.read_text())["rows"]:
+        method = r["method"]
+        kind = ("exact" if method == "A*" else "policy alone" if method.startswith("loop-free")
+                else "policy search" if method.startswith("policy search") else None)
+        if kind is None or not r["tried"]:
+            continue
+        ratio = r["moves_over_reference"] if r["reference"] == "exact" else r.get("moves_over_lower_bound")
+        out.append({"n": r["n"], "method": kind, "pairs": r["goals"], "success": r["solved"] / r["goals"],
+                    "moves_over": ratio, "over": "optimum" if r["reference"] == "exact" else "bound",
+                    "seconds": r.get("median_s", r["mean_s"]), "model": "factorised10_paper.pt", "start": "line"})
+    return out
+
+
+def _rows_large(path: Path) -> list[dict]:
+    """Policy alone (loop-free) and policy search at 14-50 modules (line -> growth goals)."""
+    out = []
+    for r in json.loads(path.read_text()):
+        if r.get("start", "line") != "line":
+            continue
+        model = Path(r["checkpoint"]).name
+        lf, s = r["loop_free"], r.get("search")
+        out.append({"n": r["modules"], "method": "policy alone", "pairs": r["pairs"], "success": lf["success"],
+                    "moves_over": lf["moves_over_bound"], "over": "bound", "seconds": lf["s_per_plan"], "model": model, "start": "line"})
+        if s:
+            out.append({"n": r["modules"], "method": "policy search", "pairs": s["pairs"], "success": s["success"],
+                        "moves_over": s["moves_over_bound"], "over": "bound", "seconds": s["s_median"], "model": model, "start": "line"})
+    return out
+
+
+def _rows_peer(paths: list[Path]) -> list[dict]:
+    """The classical planner and our search on the pairs it accepts (random starts)."""
+    out = []
+    for path in paths:
+        if not path.is_file():
+            continue
+        for res in json.loads(path.read_text())["results"]:
+            r = res["row"]
+            out.append({"n": r["n"], "method": "classical peer", "pairs": r["accepted"], "success": r["peer_success"] / r["accepted"],
+                        "moves_over": r["peer_over_bound"], "over": "bound", "seconds": r["peer_seconds_mean"],
+                        "ours_over": r["our_over_bound"], "ratio": r["ratio_peer_ours"], "ours_seconds": r["our_seconds_mean"],
+                        "model": r["model"], "start": "random"})
+    return out
+
+
+def collect(learned: list[Path]) -> list[dict]:
+    rows = _rows_small(ASTAR)
+    for path in LARGE_N:
+        rows += _rows_large(path)
+    for path in learned:
+        rows += [dict(r, trained=True) for r in _rows_large(path)]
+    return rows + _rows_peer(PEER)
+
+
+def table(rows: list[dict]) -> str:
+    ns = sorted({r["n"] for r in rows})
+
+    def cell(n, method, trained=False):
+        hits = [r for r in rows if r["n"] == n and r["method"] == method and bool(r.get("trained")) == trained]
+        if not hits:
+            return "–"
+        r = hits[-1]
+        ratio = "" if r["moves_over"] is None else f", {r['moves_over']:.3f}x {r['over']}"
+        return f"{r['success']:.0%} of {r['pairs']}{ratio}, {r['seconds']:.2g} s"
+
+    def peer(n):
+        hits = [r for r in rows if r["n"] == n and r["method"] == "classical peer"]
+        if not hits:
+            return "–"
+        r = hits[-1]
+        return f"{r['moves_over']:.1f}x bound ({r['ratio']:.1f}x ours, {r['ours_over']:.2f}x), {r['seconds']:.2g} s, {r['pairs']} pairs"
+
+    trained = any(r.get("trained") for r in rows)
+    head = "| modules | exact (A*) | policy alone (loop-free), `factorised10_paper.pt` | policy search, `factorised10_paper.pt` |"
+    rule = "|---|---|---|---|"
+    if trained:
+        head += " policy alone, trained there | policy search, trained there |"
+        rule += "---|---|"
+    head += " classical peer, random starts (peer / ours) |"
+    rule += "---|"
+    lines = [head, rule]
+    for n in ns:
+        line = f"| {n} | {cell(n, 'exact')} | {cell(n, 'policy alone')} | {cell(n, 'policy search')} |"
+        if trained:
+            line += f" {cell(n, 'policy alone', True)} | {cell(n, 'policy search', True)} |"
+        lines.append(line + f" {peer(n)} |")
+    return "\n".join(lines)
+
+
+def figure(rows: list[dict], out: Path) -> Path:
+    from msrs_torchrl.figures.style import plt, save_figure
+
+    fig, (ax_moves, ax_time) = plt.subplots(1, 2, figsize=(10, 4))
+    series = [("exact", "exact (A*)", "o-"), ("policy alone", "policy alone (loop-free)", "s-"),
+              ("policy search", "policy search", "^-"), ("classical peer", "classical peer (random starts)", "x--")]
+    for method, label, style in series:
+        pts = sorted((r["n"], r["moves_over"], r["seconds"]) for r in rows
+                     if r["method"] == method and not r.get("trained") and r["success"] > 0 and r["moves_over"])
+        if pts:
+            ax_moves.plot([p[0] for p in pts], [p[1] for p in pts], style, label=label)
+            ax_time.plot([p[0] for p in pts], [p[2] for p in pts], style, label=label)
+    ours = sorted((r["n"], r["ours_over"], r["ours_seconds"]) for r in rows if r["method"] == "classical peer")
+    if ours:
+        ax_moves.plot([p[0] for p in ours], [p[1] for p in ours], "v:", label="policy search on the peer's pairs")
+        ax_time.plot([p[0] for p in ours], [p[2] for p in ours], "v:", label="policy search on the peer's pairs")
+    for method, label, style in (("policy alone", "policy alone, trained there", "s-."), ("policy search", "policy search, trained there", "^-.")):
+        pts = sorted((r["n"], r["moves_over"], r["seconds"]) for r in rows if r["method"] == method and r.get("trained"))
+        if pts:
+            ax_moves.plot([p[0] for p in pts], [p[1] for p in pts], style, label=label)
+            ax_time.plot([p[0] for p in pts], [p[2] for p in pts], style, label=label)
+    for ax in (ax_moves, ax_time):
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("modules")
+        ns = sorted({r["n"] for r in rows})
+        ax.set_xticks(ns, [str(n) for n in ns], minor=False)
+        ax.minorticks_off()
+    ax_moves.set_ylabel("moves / lower bound (or optimum)")
+    ax_moves.set_title("plan length")
+    ax_time.set_ylabel("seconds per plan")
+    ax_time.set_title("time per plan")
+    ax_time.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    return save_figure(fig, out)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--learned", type=Path, nargs="*", default=[], help="large_n_planning.py rows of a policy trained at those sizes")
+    p.add_argument("--figure", type=Path, default=ROOT / "docs" / "figures" / "scaling_summary.png")
+    args = p.parse_args(argv)
+    for path in args.learned:
+        if not path.is_file():
+            p.error(f"--learned: no file {path}")
+    rows = collect(args.learned)
+    print(table(rows))
+    print(f"figure: {figure(rows, args.figure)}")
+
+
+if __name__ == "__main__":
+    main()
