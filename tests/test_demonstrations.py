@@ -196,3 +196,11 @@ def test_demo_batch_size_is_whole_slices():
     assert demo_batch_size(256, 16, 0.25) == 64
     assert demo_batch_size(256, 16, 0.3) == 80
     assert demo_batch_size(64, 8, 0.05) == 0
+
+
+def test_demonstrations_show_a_progress_bar_over_their_steps(capsys):
+    env = make_env(compose_config("config", ["modules=3", "env.max_steps=6"]), 2, seed=0)
+    data = collect_demonstrations(env, 6, progress=True)
+    assert data.shape == torch.Size([2, 6])
+    err = capsys.readouterr().err
+    assert "planning demonstrations" in err and "6/6" in err and "plans=" in err

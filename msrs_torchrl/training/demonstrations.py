@@ -75,6 +75,7 @@ class PlannerPolicy(TensorDictModuleBase):
         self.in_keys = ["positions", "desired_goal"]
         self.out_keys = ["action"]
         self.plans_made = 0
+        self.progress = None  # a tqdm bar advanced once per step, or None
         self._expected = None  # per environment: the state the plan expects next
 
     def _init_state(self, count: int) -> None:
@@ -120,17 +121,27 @@ class PlannerPolicy(TensorDictModuleBase):
         self._expected = lattice.apply_actions(positions, action)
         device = tensordict.get("positions").device
         tensordict.set("action", action.reshape(batch_shape).to(device))
+        if self.progress is not None:
+            self.progress.set_postfix(plans=self.plans_made, refresh=False)
+            if self.progress.n < self.progress.total:  # the collector calls once more than it steps
+                self.progress.update(1)
         return tensordict
 
 
-def collect_demonstrations(env, frames_per_env: int, max_depth: int | None = None, planner=None) -> TensorDictBase:
+def collect_demonstrations(env, frames_per_env: int, max_depth: int | None = None, planner=None,
+                           progress: bool = False) -> TensorDictBase:
     """One ``[num_envs, frames_per_env]`` batch of planner play in ``env`` (TorchRL's
     ``Collector``, fresh episodes at the start, the same keys as the agent's batches);
-    ``planner`` as for :class:`PlannerPolicy` (default: shortest plans)."""
+    ``planner`` as for :class:`PlannerPolicy` (default: shortest plans); ``progress``: a bar
+    over the steps, with the number of plans made."""
     if frames_per_env < 1:
         raise ValueError(f"frames_per_env must be >= 1, got {frames_per_env}")
     num_envs = env.batch_size.numel()
     policy = PlannerPolicy(env.num_modules, max_depth, planner)  # a TransformedEnv forwards num_modules
+    if progress:
+        from tqdm.auto import tqdm
+
+        policy.progress = tqdm(total=frames_per_env, desc="planning demonstrations", unit="step")
     frames = num_envs * frames_per_env
     collector = Collector(
         env,
@@ -147,6 +158,8 @@ def collect_demonstrations(env, frames_per_env: int, max_depth: int | None = Non
         data = next(iter(collector))
     finally:
         collector.shutdown()
+        if policy.progress is not None:
+            policy.progress.close()
     return data
 
 

@@ -219,7 +219,7 @@ def _collect_demos(cfg: DictConfig, seed: int) -> tuple[TensorDictBase, dict]:
     log.info("planning demonstrations: %d environments x %d steps by %s (kept in checkpoints/demos.pt)",
              cfg.demos.rows, cfg.env.max_steps, how)
     start = time.perf_counter()
-    data = collect_demonstrations(env, cfg.env.max_steps, planner=planner)
+    data = collect_demonstrations(env, cfg.env.max_steps, planner=planner, progress=bool(cfg.logger.progress))
     seconds = time.perf_counter() - start
     env.close()
     frames = data.numel()
