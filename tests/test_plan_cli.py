@@ -214,6 +214,22 @@ def test_shapes_and_the_exact_method_in_process(tmp_path, monkeypatch, run_scrip
     assert plan["optimal"] and plan["model"] is None
 
 
+def test_fourteen_modules_from_the_line_with_the_defaults_in_process(tmp_path, monkeypatch, run_script_in_process):
+    """Past the certified range the defaults follow n: the shipped 14-module model, beam 64
+    first, a depth of the 14-module horizon (80 moves; plans from the line need 40 or more)."""
+    from msrs_torchrl.planning.command import default_beam_widths, default_max_moves
+
+    assert [default_max_moves(n) for n in (4, 10, 14, 20, 30)] == [64, 64, 80, 160, 360]
+    assert default_beam_widths(13) == (512, 4096) and default_beam_widths(14) == (64, 256)
+    monkeypatch.chdir(tmp_path)
+    result = run_script_in_process("plan", "start=line", "goal=growth", "modules=14", "seed=3", "threads=1", "out=p.json")
+    assert result.returncode == 0, result.stderr
+    assert re.match(r"^14 modules: \d+ moves \(lower bound \d+\), method auto: search \(beam 64\) with factorised14_paper.pt, ",
+                    result.stdout), result.stdout
+    plan = json.loads((tmp_path / "p.json").read_text())
+    check_plan(plan, lattice.line_configuration(14).tolist(), plan["goal"])
+
+
 def test_plan_methods_are_the_libraries():
     from msrs_torchrl.config.schema import PLAN_METHODS
     from msrs_torchrl.planning import METHODS

@@ -273,9 +273,10 @@ class PlanConfig:
     protocol: Any = _key(lambda v: v is None or v in PROTOCOLS, f"must be null (from the start) or one of {tuple(PROTOCOLS)}")
     checkpoint: Any = no_check()
     seed: int = no_check()
-    beam_widths: list[int] = _key(lambda v: len(v) >= 1 and all(w >= 1 for w in v), "must be a non-empty list of widths >= 1")
+    beam_widths: Any = _key(lambda v: v is None or (len(v) >= 1 and all(isinstance(w, int) and w >= 1 for w in v)),
+                            "must be null or a non-empty list of widths >= 1")
     beam_width: int = at_least(1)
-    max_moves: int = at_least(1)
+    max_moves: Any = _optional_int_at_least(1)
     exact_fallback: bool = no_check()
     weight: float = _key(lambda v: v >= 1, "must be >= 1 (the plan's bound: length <= weight x optimum)")
     out: Any = no_check()

@@ -227,8 +227,30 @@ def _policy_for(checkpoint, n: int):
     return load_policy(str(checkpoint), num_modules=n), str(checkpoint)
 
 
-def _options(cfg: dict) -> dict:
-    method, depth = cfg["method"], int(cfg["max_moves"])
+#: ``max_moves: null`` searches this deep at least; more where plans are longer (``default_max_steps``).
+MIN_DEFAULT_MOVES = 64
+
+
+def default_max_moves(n: int) -> int:
+    """``plan.py``'s depth when ``max_moves`` is null: 64 moves, or the training horizon at
+    ``n`` modules where that is longer (80 at 14 modules, 160 at 20, 360 at 30)."""
+    from msrs_torchrl.envs import default_max_steps
+
+    return max(MIN_DEFAULT_MOVES, default_max_steps(n))
+
+
+def default_beam_widths(n: int) -> tuple[int, ...]:
+    """``plan.py``'s beams for ``method=auto`` when ``beam_widths`` is null: 512 then 4,096 to 13
+    modules; above, where a plan is tens of moves and each level costs more, 64 then 256 (the
+    beam that planned every pair measured at 14 to 50 modules, docs/large-n.md)."""
+    from msrs_torchrl.planning.astar import ASTAR_MAX_MODULES
+
+    return (512, 4096) if n <= ASTAR_MAX_MODULES else (64, 256)
+
+
+def _options(cfg: dict, n: int) -> dict:
+    moves = cfg.get("max_moves")
+    method, depth = cfg["method"], default_max_moves(n) if moves is None else int(moves)
     if method == "exact":
         return {"max_depth": depth}
     if method == "bounded":
@@ -237,7 +259,9 @@ def _options(cfg: dict) -> dict:
         return {"beam_width": int(cfg["beam_width"]), "max_depth": depth}
     if method == "rollout":
         return {"max_steps": depth}
-    return {"beam_widths": tuple(int(w) for w in cfg["beam_widths"]), "max_depth": depth, "exact": bool(cfg["exact_fallback"]),
+    widths = cfg.get("beam_widths")
+    widths = default_beam_widths(n) if widths is None else tuple(int(w) for w in widths)
+    return {"beam_widths": widths, "max_depth": depth, "exact": bool(cfg["exact_fallback"]),
             "weight": float(cfg.get("weight", 1.1))}
 
 
@@ -253,7 +277,7 @@ def run_plan(cfg: dict) -> dict:
     n = start.shape[0]
     policy, model = (None, None) if cfg["method"] in ("exact", "bounded") else _policy_for(cfg.get("checkpoint"), n)
     try:
-        result = plan_with_details(start, goal, cfg["method"], policy=policy, protocol=cfg.get("protocol"), **_options(cfg))
+        result = plan_with_details(start, goal, cfg["method"], policy=policy, protocol=cfg.get("protocol"), **_options(cfg, n))
     except PathNotFoundError as err:
         raise ValueError(f"no plan found: {err}") from None
     states = _replay(start, result.actions)
