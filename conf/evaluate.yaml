@@ -19,7 +19,7 @@ pairs_file: null          # JSON list of {"start": [[x,y,z],...], "goal": [...]}
 modes: [sampled, greedy]  # sampled: drawn from the policy (published code); greedy: most probable valid action; also loop_free, search
 beam_width: 512           # beam of modes=[search] (policy-guided beam search, at most max_steps moves)
 mask: null                # null: as trained; true: mask invalid actions; false: unmasked actor, invalid actions are no-ops
-planner: true             # compare with the exact BFS planner's optimal number of moves (cached per distinct goal)
+planner: true             # compare with the exact BFS planner's optimal number of moves (cached per distinct goal), up to 9 modules; above, with the lower bound
 latency_goals: 10         # goals planned one at a time for the single-goal latency (0: skip)
 figures: true             # draw the example reconfiguration (PNG and GIF) and the summary figure
 planner_figure: true      # also draw the planner's shortest reconfiguration of the example goal

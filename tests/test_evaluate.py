@@ -353,6 +353,20 @@ def test_without_the_planner_a_lower_bound_bounds_the_gap(checkpoint):
     assert "moves / optimum at most" in format_table(bounded)
 
 
+def test_above_nine_modules_the_default_compares_with_the_lower_bound(tmp_path, caplog):
+    """planner=true (the default) at 14 modules: breadth-first search would not finish, so the
+    evaluation says so in one log line and compares with the lower bound (and draws no planner
+    figure: not drawn here, the GIFs at 14 modules take most of half a minute)."""
+    import logging
+
+    shipped = ROOT / "pretrained" / "factorised14_paper.pt"
+    with caplog.at_level(logging.INFO, logger="evaluate"):
+        result = run_in_process(shipped, tmp_path / "ev", "rounds=1", "goals=2", "latency_goals=0")
+    assert any("does not finish above 9 modules (14 here)" in r.getMessage() for r in caplog.records)
+    assert result["settings"]["planner"] is False and result["settings"]["num_modules"] == 14
+    assert result["rounds"][0]["optimal_moves"] is None and len(result["rounds"][0]["lower_bound_moves"]) == 2
+
+
 def test_same_seed_same_numbers(checkpoint):
     policy = load_policy(checkpoint)
     a = evaluate_policy(policy, 3, 6, rounds=2, goals=6, seed=9, planner=False, latency_goals=0)

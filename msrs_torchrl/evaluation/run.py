@@ -28,6 +28,10 @@ __all__ = ["evaluate"]
 
 log = logging.getLogger("evaluate")
 
+#: ``planner=true`` compares with the exact optimum (breadth-first search) up to this many modules:
+#: about 8 s a goal at 9 (docs/scaling.md); at 10 and more it does not finish.
+EXACT_COMPARISON_MAX_MODULES = 9
+
 
 def _pick_example(result: dict, requested: int | None, mode: str) -> int:
     first = result["rounds"][0]
@@ -106,6 +110,12 @@ def evaluate(cfg: DictConfig, default_out_dir: Path | None = None) -> dict:
         max_steps = int(train_cfg["env"]["max_steps"])
     else:  # a factorised network at another module count: that count's preset horizon
         max_steps = default_max_steps(n)
+
+    if c["planner"] and n > EXACT_COMPARISON_MAX_MODULES:
+        log.info("planner=true: the exact planner does not finish above %d modules (%d here), so moves are "
+                 "compared with the lower bound (planning.moves_lower_bound) and no planner figure is drawn",
+                 EXACT_COMPARISON_MAX_MODULES, n)
+        c = {**c, "planner": False, "planner_figure": False}
 
     pairs = None
     if c["pairs_file"]:
