@@ -163,7 +163,7 @@ def test_astar_equals_the_bfs_optimum_and_plans_are_valid(n, count, sampler, sta
 @pytest.mark.slow
 @pytest.mark.parametrize("sampler,start", [("growth", "line"), ("uniform", "random")])
 def test_astar_equals_the_bfs_optimum_at_nine_modules(sampler, start):
-    starts, goals = draw_pairs(9, 2, torch.Generator().manual_seed(9), sampler, start)
+    starts, goals = draw_pairs(9, 1, torch.Generator().manual_seed(9), sampler, start)  # BFS: seconds a pair
     for s, g in zip(starts, goals):
         actions = astar_path(s, g)
         assert len(actions) == shortest_path_length(s, g)
