@@ -11,7 +11,7 @@ Sources (all measured on this project's 2-core CPU with one torch thread; see ea
   ``factorised10_paper.pt``;
 - ``docs/results-data/large_n/zero_shot_*.json`` (``experiments/large_n_planning.py``, 14-50
   modules, line -> growth goals): the same policy file, zero-shot there;
-- ``--learned`` files: rows of the same script with a policy trained at those sizes;
+- ``--learned`` files: rows of the same script with a policy trained further (its own columns);
 - ``docs/results-data/classical_peer*.json`` (``experiments/classical_peer.py``): Sung et
   al.'s planner (2015 version) against our policy search on the random start -> growth goal
   pairs it accepts (8, 10, 14 and 20 modules).
@@ -111,7 +111,8 @@ def table(rows: list[dict]) -> str:
     head = "| modules | exact (A*) | policy alone (loop-free), `factorised10_paper.pt` | policy search, `factorised10_paper.pt` |"
     rule = "|---|---|---|---|"
     if trained:
-        head += " policy alone, trained there | policy search, trained there |"
+        names = ", ".join(sorted({f"`{r['model']}`" for r in rows if r.get("trained")}))
+        head += f" policy alone, {names} | policy search, {names} |"
         rule += "---|---|"
     head += " classical peer, random starts (peer / ours) |"
     rule += "---|"
@@ -140,7 +141,8 @@ def figure(rows: list[dict], out: Path) -> Path:
     if ours:
         ax_moves.plot([p[0] for p in ours], [p[1] for p in ours], "v:", label="policy search on the peer's pairs")
         ax_time.plot([p[0] for p in ours], [p[2] for p in ours], "v:", label="policy search on the peer's pairs")
-    for method, label, style in (("policy alone", "policy alone, trained there", "s-."), ("policy search", "policy search, trained there", "^-.")):
+    names = ", ".join(sorted({r["model"] for r in rows if r.get("trained")}))
+    for method, label, style in (("policy alone", f"policy alone, {names}", "s-."), ("policy search", f"policy search, {names}", "^-.")):
         pts = sorted((r["n"], r["moves_over"], r["seconds"]) for r in rows if r["method"] == method and r.get("trained"))
         if pts:
             ax_moves.plot([p[0] for p in pts], [p[1] for p in pts], style, label=label)

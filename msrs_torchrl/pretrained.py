@@ -6,7 +6,9 @@ trained on, the sizes each test protocol measured it at, and the (protocol, n) p
 it is the model to use (``best``). The measurements and the commands that made them are in
 ``pretrained/README.md`` (the model card); the rule behind ``best`` is the highest success of
 the policy alone, sampled (the paper's test metric), ties broken by loop-free greedy success,
-among the models measured at that n under that protocol.
+among the models measured at that n under that protocol; above 13 modules, where
+:func:`~msrs_torchrl.planning.plan` plans by policy search alone, the best search on the same
+pairs (success, then moves over the lower bound) decides.
 
 ``protocol="paper"``: the paper's line start to random-growth goals; ``"general"``: random
 starts to goals uniform over every shape (``evaluate.py protocol=...``).
@@ -104,6 +106,8 @@ MODELS: tuple[PretrainedModel, ...] = (
            {"paper": (10,), "general": (10,)}, {"paper": (10,)}),
     _model("factorised14_paper.pt", "factorised", (4, 6, 8, 10, 14), "paper", 0,
            {"paper": (14,)}, {"paper": (14,)}),
+    _model("factorised20_paper.pt", "factorised", (4, 6, 8, 10, 14, 20), "paper", 0,
+           {"paper": (4, 6, 8, 10, 14, 20)}, {"paper": (20,)}),
 )
 
 

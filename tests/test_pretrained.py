@@ -121,3 +121,15 @@ def test_pretrained_fourteen_module_policy():
     assert policy.num_modules == 14 and policy.config["env"]["max_steps"] == 80
     _, result = from_the_line(policy, 14, 60, 80, "sampled", seed=5)
     assert result.success_rate >= 0.75
+
+
+def test_pretrained_twenty_module_policy():
+    """pretrained/factorised20_paper.pt (the 20-module stage, continued from factorised14_paper.pt):
+    measured 81.5% sampled on the 200 goals of its run's final check and 79% on the 100 pairs of
+    docs/large-n.md; these 30 seeded goals give 83.3%, and the floor leaves about 3 standard
+    deviations of sampling noise on 30 goals below the 81.5% measured."""
+    torch.set_num_threads(1)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised20_paper.pt")
+    assert policy.num_modules == 20 and policy.config["env"]["max_steps"] == 160
+    _, result = from_the_line(policy, 20, 30, 160, "sampled", seed=5)
+    assert result.success_rate >= 0.60

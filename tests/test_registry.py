@@ -35,6 +35,7 @@ EXPECTED = {
     ("paper", 9): "factorised8_paper.pt",
     ("paper", 10): "factorised10_paper.pt",
     ("paper", 14): "factorised14_paper.pt",
+    ("paper", 20): "factorised20_paper.pt",
     ("general", 4): "mlp4_general.pt",
     ("general", 6): "factorised6_general.pt",
     ("general", 8): "factorised6_general.pt",
@@ -68,7 +69,7 @@ def test_one_best_model_per_size_and_protocol():
     pairs = [(p, n) for m in MODELS for p, sizes in m.best.items() for n in sizes]
     assert len(pairs) == len(set(pairs))
     assert {pair: best_model(pair[1], pair[0]).file for pair in pairs} == EXPECTED
-    assert served_sizes("paper") == (4, 6, 8, 9, 10, 14) and served_sizes("general") == (4, 6, 8, 10)
+    assert served_sizes("paper") == (4, 6, 8, 9, 10, 14, 20) and served_sizes("general") == (4, 6, 8, 10)
 
 
 @pytest.mark.parametrize("n, protocol", [(5, "paper"), (7, "general"), (9, "general"), (12, "paper")])
