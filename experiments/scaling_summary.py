@@ -30,7 +30,6 @@ ROOT = Path(__file__).resolve().parents[1]
 ASTAR = ROOT / "docs" / "figures" / "scaling_astar.json"
 LARGE_N = sorted((ROOT / "docs" / "results-data" / "large_n").glob("zero_shot_[0-9]*.json"))
 PEER = [ROOT / "docs" / "results-data" / f for f in ("classical_peer_8_10.json", "classical_peer_14.json", "classical_peer_20.json")]
-TRAINING_MIN = {"factorised10_paper.pt": 98.0}  # pretrained/README.md: the four stages 4 -> 10
 
 
 def _rows_small(path: Path) -> list[dict]:

@@ -139,12 +139,19 @@ def test_relabelled_batch_is_consistent_on_a_continuous_dict_env(data):
     torch.manual_seed(0)
     relabel = HindsightRelabel(PointGoalEnv.reward_fn, keep=128, generator=torch.Generator().manual_seed(1))
     rb = slice_buffer(data, relabel, slices=16)
+    assert 0.7 < share_relabelled_checked(rb, data, 128) < 0.9  # her_ratio 0.8
+
+
+def share_relabelled_checked(rb, data: TensorDictBase, size: int, rounds: int = 5) -> float:
+    """Sample ``rounds`` batches of ``size`` from ``rb`` (filled with ``data``), check every row
+    (reward, termination and done match its goal; a relabelled goal is one its own trajectory
+    reached at that step or later: "future"), and return the share of rows relabelled."""
     sources = goal_sources(data)
     stored_goals = {tuple(g) for g in data["desired_goal"].tolist()}
     relabelled = 0
-    for _ in range(5):
+    for _ in range(rounds):
         batch = rb.sample()
-        assert batch.shape == torch.Size([128])
+        assert batch.shape == torch.Size([size])
         reward, terminated = PointGoalEnv.reward_fn(batch)
         assert torch.equal(batch["next", "reward"], reward)  # reward matches the goal, every row
         assert torch.equal(batch["next", "terminated"], terminated)  # so does termination
@@ -154,9 +161,8 @@ def test_relabelled_batch_is_consistent_on_a_continuous_dict_env(data):
             if tuple(goal) in stored_goals:
                 continue  # kept its own goal
             relabelled += 1
-            # "future": a goal the same trajectory reached at this step or later
             assert any(t == traj and s >= step for t, s in sources[tuple(goal)])
-    assert 0.7 < relabelled / (5 * 128) < 0.9  # her_ratio 0.8
+    return relabelled / (rounds * size)
 
 
 def test_keep_draws_transitions_from_many_slices(data):
@@ -317,23 +323,7 @@ def test_paired_relabelling_matches_its_goal_steps(data):
     relabel = HindsightRelabel(PointGoalEnv.reward_fn, paired=True, generator=torch.Generator().manual_seed(1))
     rb = paired_buffer(data, HindsightSampler(), relabel, 256)
     rb._sampler._rng = torch.Generator().manual_seed(2)
-    sources = goal_sources(data)
-    stored_goals = {tuple(g) for g in data["desired_goal"].tolist()}
-    relabelled = 0
-    for _ in range(5):
-        batch = rb.sample()
-        assert batch.shape == torch.Size([256])
-        reward, terminated = PointGoalEnv.reward_fn(batch)
-        assert torch.equal(batch["next", "reward"], reward)
-        assert torch.equal(batch["next", "terminated"], terminated)
-        assert torch.equal(batch["next", "done"], terminated | batch["next", "truncated"])
-        assert torch.equal(batch["desired_goal"], batch["next", "desired_goal"])
-        for goal, traj, step in zip(batch["desired_goal"].tolist(), batch[TRAJ].tolist(), batch["step_count"].squeeze(-1).tolist()):
-            if tuple(goal) in stored_goals:
-                continue
-            relabelled += 1
-            assert any(t == traj and s >= step for t, s in sources[tuple(goal)])
-    assert 0.7 < relabelled / (5 * 256) < 0.9  # her_ratio 0.8
+    assert 0.7 < share_relabelled_checked(rb, data, 256) < 0.9  # her_ratio 0.8
 
 
 def test_hindsight_sampler_follows_writes_and_wraps():

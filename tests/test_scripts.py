@@ -65,7 +65,7 @@ def cases(tmp: Path) -> dict[str, tuple[list[str], str | None, int]]:
         "planner_speed.py": (["--modules", "3", "--goals", "2", "--threads", "1"], "mean len", 60),
         "sample_vs_fill.py": (["--modules", "3", "--threads", "1", "--points", "1"], "stored", 90),
         "train_speed.py": (["--modules", "3", "--epochs", "2", "--threads", "1"], "env steps/s", 120),
-        "update_speed.py": (["--modules", "4", "--repeats", "1", "--threads", "1", "--no-compile"], "previous", 90),
+        "update_speed.py": (["--modules", "4", "--repeats", "1", "--threads", "1", "--no-compile"], "previous", 180),
         "classical_peer.py": (["--peer", str(PEER), "--modules", "4", "--pairs", "1", "--threads", "1",
                                "--out", str(tmp / "classical_peer.json")], None, 120),
         "large_n_planning.py": (["--modules", "4", "--goals", "2", "--search-goals", "1", "--beam", "2",

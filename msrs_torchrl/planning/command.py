@@ -21,7 +21,9 @@ from pathlib import Path
 import torch
 
 from msrs_torchrl import lattice
+from msrs_torchrl.envs import default_max_steps
 from msrs_torchrl.lattice.geometry import FACES, MOVE_DISPLACEMENTS, MOVES_PER_MODULE
+from msrs_torchrl.planning.astar import ASTAR_MAX_MODULES
 from msrs_torchrl.planning.bounds import moves_lower_bound
 from msrs_torchrl.planning.exact import PathNotFoundError
 from msrs_torchrl.planning.planner import plan_with_details
@@ -234,8 +236,6 @@ MIN_DEFAULT_MOVES = 64
 def default_max_moves(n: int) -> int:
     """``plan.py``'s depth when ``max_moves`` is null: 64 moves, or the training horizon at
     ``n`` modules where that is longer (80 at 14 modules, 160 at 20, 360 at 30)."""
-    from msrs_torchrl.envs import default_max_steps
-
     return max(MIN_DEFAULT_MOVES, default_max_steps(n))
 
 
@@ -243,8 +243,6 @@ def default_beam_widths(n: int) -> tuple[int, ...]:
     """``plan.py``'s beams for ``method=auto`` when ``beam_widths`` is null: 512 then 4,096 to 13
     modules; above, where a plan is tens of moves and each level costs more, 64 then 256 (the
     beam that planned every pair measured at 14 to 50 modules, docs/large-n.md)."""
-    from msrs_torchrl.planning.astar import ASTAR_MAX_MODULES
-
     return (512, 4096) if n <= ASTAR_MAX_MODULES else (64, 256)
 
 

@@ -54,6 +54,18 @@ RewardFn = Callable[[TensorDictBase], "torch.Tensor | tuple[torch.Tensor, torch.
 TerminatedFn = Callable[[TensorDictBase], torch.Tensor]
 
 
+def run_bounds(start: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """First and last index of the run of every position, from ``start (n,)``: where a run
+    begins (``start[0]`` is read as True). Vectorised: a running max and a reversed running min."""
+    n = start.shape[0]
+    arange = torch.arange(n, device=start.device)
+    first = start.clone()
+    first[:1] = True
+    last = torch.ones_like(first)
+    last[:-1] = first[1:]
+    return torch.where(first, arange, 0).cummax(0).values, torch.where(last, arange, n).flip(0).cummin(0).values.flip(0)
+
+
 def _next(key: NestedKey) -> tuple[str, ...]:
     key = unravel_key(key)
     return ("next", *key) if isinstance(key, tuple) else ("next", key)
@@ -475,11 +487,7 @@ class HindsightRelabel(Transform):
             if ag is not None:
                 brk |= (_rows(next_ag, n)[:-1] != _rows(ag, n)[1:]).any(-1)
         start[1:] |= brk
-        end = torch.ones(n, dtype=torch.bool, device=device)
-        end[:-1] = start[1:]
-        seg_start = torch.where(start, arange, 0).cummax(0).values
-        seg_end = torch.where(end, arange, n).flip(0).cummin(0).values.flip(0)
-        return seg_start, seg_end
+        return run_bounds(start)
 
     #: Above this share of transitions alone in their segment, the batch is not made of slices.
     ALONE_SHARE = 0.5

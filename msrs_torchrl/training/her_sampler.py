@@ -17,9 +17,9 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey, unravel_key
 from torchrl.data.replay_buffers.samplers import Sampler
 
-__all__ = ["HindsightSampler"]
+from msrs_torchrl.training.her import STRATEGIES, run_bounds
 
-_STRATEGIES = ("future", "final", "episode")
+__all__ = ["HindsightSampler"]
 
 
 class HindsightSampler(Sampler):
@@ -96,8 +96,8 @@ class HindsightSampler(Sampler):
         traj_key: NestedKey | None = ("collector", "traj_ids"),
         done_key: NestedKey | None = ("next", "done"),
     ) -> None:
-        if strategy not in _STRATEGIES:
-            raise ValueError(f"unknown strategy {strategy!r}: expected one of {_STRATEGIES}")
+        if strategy not in STRATEGIES:
+            raise ValueError(f"unknown strategy {strategy!r}: expected one of {STRATEGIES}")
         self.strategy = strategy
         self.traj_key = None if traj_key is None else unravel_key(traj_key)
         self.done_key = None if done_key is None else unravel_key(done_key)
@@ -202,14 +202,9 @@ class HindsightSampler(Sampler):
         done = None if self.done_key is None else data.get(self.done_key, None)
         if done is not None:
             brk |= done[lo : hi - 1].reshape(n - 1, -1).any(-1)
-        arange = torch.arange(n, device=device)
         first = torch.ones(n, dtype=torch.bool, device=device)
         first[1:] = brk
-        final = torch.ones(n, dtype=torch.bool, device=device)
-        final[:-1] = brk
-        start = torch.where(first, arange, 0).cummax(0).values
-        end = torch.where(final, arange, n).flip(0).cummin(0).values.flip(0)
-        return start, end
+        return run_bounds(first)
 
     # -- state: the pieces are recomputed from the storage, so there is nothing to keep ---------
 
