@@ -168,3 +168,21 @@ def test_checkpoints_with_multihead_attention_names_still_load():
     loaded.load_state_dict(old_style)
     positions, goals = configurations(4, 3)
     torch.testing.assert_close(loaded(positions, goals), net(positions, goals))
+
+
+@pytest.mark.parametrize("n", [4, 20, 50])
+def test_neighbourhood_features_match_a_set_lookup(n):
+    """The binary search that finds which of a token's 26 neighbouring cells hold a module or
+    a goal cell answers as a plain set lookup does, at the sizes the curriculum reaches."""
+    import itertools
+
+    from msrs_torchrl.networks.factorised import _occupied_around
+
+    positions, goals = configurations(n, 5, seed=n)
+    offsets = [o for o in itertools.product((-1, 0, 1), repeat=3) if o != (0, 0, 0)]
+    for others in (positions, goals):
+        got = _occupied_around(positions, others)
+        for b in range(positions.shape[0]):
+            cells = {tuple(c) for c in others[b].tolist()}
+            want = [[float((x + dx, y + dy, z + dz) in cells) for dx, dy, dz in offsets] for x, y, z in positions[b].tolist()]
+            assert got[b].tolist() == want
