@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 
 import torch
+from tqdm import tqdm
 
 from msrs_torchrl.checkpoint import load_policy
 from msrs_torchrl.config.cli import existing_file
@@ -57,7 +58,9 @@ def policy_alone(policy, starts, goals, bounds, max_steps: int, mode: str, seed:
 
 def search(policy, starts, goals, bounds, max_steps: int, beam: int) -> dict:
     solved, ratios, moves, times = 0, [], [], []
-    for start, goal, bound in zip(starts, goals, bounds.tolist(), strict=True):
+    pairs = tqdm(zip(starts, goals, bounds.tolist(), strict=True), total=len(starts), desc="policy search",
+                 unit="plan", leave=False, disable=len(starts) < 10)
+    for start, goal, bound in pairs:
         began = time.perf_counter()
         plan = None
         for width in (beam, 4 * beam):
@@ -72,7 +75,9 @@ def search(policy, starts, goals, bounds, max_steps: int, beam: int) -> dict:
             moves.append(len(plan))
             ratios.append(len(plan) / bound)
     return {"success": solved / len(starts), "pairs": len(starts), "moves_mean": _mean(moves),
-            "moves_over_bound": _mean(ratios), "s_median": statistics.median(times), "s_max": max(times)}
+            "moves_over_bound": _mean(ratios), "s_median": statistics.median(times), "s_max": max(times),
+            "s_mean": statistics.fmean(times), "s_p90": statistics.quantiles(times, n=10)[-1] if len(times) > 1 else times[0],
+            "within_1_1_of_bound": sum(r <= 1.1 for r in ratios) / len(starts)}
 
 
 def measure(policy_file: Path, n: int, goals: int, search_goals: int, beam: int, start: str, seed: int) -> dict:
