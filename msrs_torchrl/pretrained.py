@@ -107,7 +107,7 @@ MODELS: tuple[PretrainedModel, ...] = (
     _model("factorised14_paper.pt", "factorised", (4, 6, 8, 10, 14), "paper", 0,
            {"paper": (14,)}, {"paper": (14,)}),
     _model("factorised20_paper.pt", "factorised", (4, 6, 8, 10, 14, 20), "paper", 0,
-           {"paper": (4, 6, 8, 10, 14, 20, 30)}, {"paper": (20,)}),
+           {"paper": (4, 6, 8, 10, 14, 20, 30, 50)}, {"paper": (20,)}),
 )
 
 

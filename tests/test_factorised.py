@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -174,8 +176,6 @@ def test_checkpoints_with_multihead_attention_names_still_load():
 def test_neighbourhood_features_match_a_set_lookup(n):
     """The binary search that finds which of a token's 26 neighbouring cells hold a module or
     a goal cell answers as a plain set lookup does, at the sizes the curriculum reaches."""
-    import itertools
-
     from msrs_torchrl.networks.factorised import _occupied_around
 
     positions, goals = configurations(n, 5, seed=n)
