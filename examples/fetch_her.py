@@ -25,26 +25,33 @@ them drawn among all sampled steps, so a batch holds transitions of many episode
 ``--buffer ours-paired``: :class:`HindsightSampler` draws ``--batch-size`` single transitions
 and for each a future step of its episode, whose achieved goal ``HindsightRelabel(paired=True)``
 relabels it with (the faster buffer: two stored rows read a transition).
+
+``--random-eps 0.3`` replaces 30% of the collected actions by uniform random ones (TorchRL's
+``EGreedyModule`` after the actor: DDPG+HER's ``random_eps``). SIGTERM or Ctrl-C stops a run after
+the episode under way, with a checkpoint when ``--checkpoint-every`` is set.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import signal
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import HERReplayBuffer, LazyTensorStorage, ReplayBuffer, SliceSampler
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from torchrl.envs.gym_like import default_info_dict_reader
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules import MLP, EGreedyModule, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 
 # The one piece of this project; importing it imports the msrs_torchrl package (see README).
@@ -71,6 +78,7 @@ class Config:
     normalize: bool = True  # running normalisation of the network inputs (SB3's VecNormalize)
     alpha_init: float = 0.1  # SAC's entropy coefficient at the start (then tuned, target -dim(A))
     her_ratio: float = 0.8
+    random_eps: float = 0.0  # share of collected actions drawn uniformly at random (DDPG+HER's 0.3)
     learning_starts: int = 1_000  # random actions, no updates, before this many steps
     utd: float = 0.5  # gradient steps per env step (done after each episode)
     capacity: int = 1_000_000
@@ -264,6 +272,7 @@ class Run:
         self.train_time = 0.0  # seconds of collection and updates (evaluation excluded)
         self.history: list[dict] = []
         self._update_debt = 0.0
+        self.stop_signal: int | None = None  # the signal that stopped training, if any
         if self.out is not None and (self.out / "state.pt").exists():
             self.load()
 
@@ -291,11 +300,20 @@ class Run:
         self.steps += data.numel()
         self.episodes += 1
 
+    def collection_policy(self):
+        """The actor, and with ``random_eps`` a uniform random action instead of its sample on
+        that share of steps (TorchRL's ``EGreedyModule``; it acts only when exploring, so the
+        deterministic evaluation sees the actor alone)."""
+        eps = self.cfg.random_eps
+        if not eps:
+            return self.actor
+        return TensorDictSequential(self.actor, EGreedyModule(self.env.action_spec, eps_init=eps, eps_end=eps))
+
     def collector(self) -> Collector:
         left = self.cfg.steps - self.steps
         return Collector(
             self.env,
-            self.actor,
+            self.collection_policy(),
             frames_per_batch=EPISODE_STEPS,  # one whole episode per batch
             total_frames=left,
             init_random_frames=max(0, self.cfg.learning_starts - self.steps),
@@ -303,8 +321,38 @@ class Run:
         )
 
     def train(self, log: bool = True) -> list[dict]:
+        """Train to ``cfg.steps`` (or until SIGTERM / Ctrl-C: the episode under way is finished,
+        saved when checkpointing, and :attr:`stop_signal` is set) and return the history."""
+        with self._stop_on_signals():
+            return self._train(log)
+
+    @contextlib.contextmanager
+    def _stop_on_signals(self):
+        """The first SIGINT or SIGTERM sets :attr:`stop_signal`, and the previous handler comes
+        back at once, so a second one stops the run where it is (main thread only)."""
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        previous = {}
+
+        def handle(signum, frame):
+            self.stop_signal = signum
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            saved = " with a checkpoint" if self.cfg.checkpoint_every and self.out is not None else ""
+            os.write(2, f"\n{signal.Signals(signum).name}: stopping after this episode{saved}\n".encode())
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, handle)
+        try:
+            yield
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+    def _train(self, log: bool) -> list[dict]:
         cfg = self.cfg
-        if self.steps >= cfg.steps:
+        if self.steps >= cfg.steps or self.stop_signal is not None:
             return self.history
         if not self.history:
             self._evaluate(log)
@@ -327,6 +375,11 @@ class Run:
                         self.save()
                     t0 = time.perf_counter()
                 if self.steps >= cfg.steps:
+                    break
+                if self.stop_signal is not None:  # SIGTERM / Ctrl-C: this episode and its updates are kept
+                    self.train_time += time.perf_counter() - t0
+                    if cfg.checkpoint_every and self.out is not None:
+                        self.save()
                     break
         finally:
             collector.shutdown()

@@ -25,7 +25,12 @@ and is skipped when that file is complete, so a stopped sweep goes on where it s
     python experiments/fetch_compare.py report   # figures docs/figures/fetch_*.png, the table
 
 FetchPush runs checkpoint under ``runs/fetch/`` and resume from there (``--time-limit`` stops
-a run cleanly after that many seconds; run the same command again to go on).
+a run cleanly after that many seconds, as does SIGTERM or Ctrl-C after the episode under way; run
+the same command again to go on). ``--random-eps 0.3`` collects 30% of the actions uniformly at
+random (DDPG+HER's exploration), a run of its own (``ours-eps0.3``). ``contacts RUN`` reads a
+run's checkpointed buffer and says how often its episodes moved the object::
+
+    python experiments/fetch_compare.py contacts runs/fetch/FetchPush-v4_ours_s0
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -55,8 +61,18 @@ LABELS = {
 }
 
 
-def result_path(env: str, variant: str, seed: int) -> Path:
-    return DATA / f"{env}_{variant}_s{seed}.json"
+def run_name(variant: str, random_eps: float = 0.0) -> str:
+    """``ours``, or ``ours-eps0.3`` for a run whose collection takes 30% random actions."""
+    return f"{variant}-eps{random_eps:g}" if random_eps else variant
+
+
+def result_path(env: str, name: str, seed: int) -> Path:
+    return DATA / f"{env}_{name}_s{seed}.json"
+
+
+def label(name: str) -> str:
+    variant, _, eps = name.partition("-eps")
+    return LABELS[variant] + (f", {float(eps):.0%} random actions" if eps else "")
 
 
 # -- SB3 ---------------------------------------------------------------------------------------
@@ -168,7 +184,7 @@ def run_sb3(cfg, out: Path, time_limit: float | None) -> dict:
 def run_one(cfg, variant: str, time_limit: float | None) -> dict:
     import torch
 
-    out = RUNS / f"{cfg.env}_{variant}_s{cfg.seed}"
+    out = RUNS / f"{cfg.env}_{run_name(variant, cfg.random_eps)}_s{cfg.seed}"
     start = time.perf_counter()
     if variant == "sb3":
         record = run_sb3(cfg, out, time_limit)
@@ -179,13 +195,13 @@ def run_one(cfg, variant: str, time_limit: float | None) -> dict:
         run = fetch_her.Run(cfg, out if cfg.checkpoint_every else None)
         if time_limit is not None:  # stop cleanly at the first checkpoint after the limit
             cfg_steps = cfg.steps
-            while run.steps < cfg_steps and time.perf_counter() - start < time_limit:
+            while run.steps < cfg_steps and time.perf_counter() - start < time_limit and run.stop_signal is None:
                 run.cfg.steps = min(cfg_steps, run.steps + (cfg.checkpoint_every or cfg.eval_every))
                 run.train()
             run.cfg.steps = cfg_steps
         else:
             run.train()
-        record = {"history": run.history, "updates": run.updates}
+        record = {"history": run.history, "updates": run.updates, "stopped_by": run.stop_signal}
         del run
     gc.collect()
     torch.set_num_threads(cfg.threads)
@@ -198,7 +214,9 @@ def cmd_run(args: argparse.Namespace) -> None:
     DATA.mkdir(parents=True, exist_ok=True)
     for seed in args.seeds:
         for variant in args.variants:
-            path = result_path(args.env, variant, seed)
+            if variant == "sb3" and args.random_eps:
+                sys.exit("fetch_compare.py: --random-eps is for our agent only (SB3's SAC has no such option)")
+            path = result_path(args.env, run_name(variant, args.random_eps), seed)
             if path.exists() and json.loads(path.read_text())["history"][-1]["steps"] >= args.steps:
                 print(f"{path.name}: done, skipped", flush=True)
                 continue
@@ -207,23 +225,31 @@ def cmd_run(args: argparse.Namespace) -> None:
                 slices=args.slices, lr=args.lr, gamma=args.gamma, tau=args.tau, utd=args.utd, alpha_init=args.alpha_init,
                 eval_every=args.eval_every, eval_episodes=args.eval_episodes,
                 checkpoint_every=args.checkpoint_every, threads=1, normalize=not args.no_normalize,
+                random_eps=args.random_eps,
             )
             record = run_one(cfg, variant, args.time_limit)
+            stopped_by = record.pop("stopped_by", None)
             cfg_dict = {k: v for k, v in vars(cfg).items()}
             cfg_dict["buffer"] = variant
             path.write_text(json.dumps({"variant": variant, "config": cfg_dict, **record}, indent=1))
             last = record["history"][-1]
             print(f"wrote {path.relative_to(ROOT)}: {last}", flush=True)
+            if stopped_by is not None:  # SIGTERM / Ctrl-C: saved; the same command goes on
+                sys.exit(f"stopped by {signal.Signals(stopped_by).name} at {last['steps']} steps; "
+                         "run the same command to go on")
 
 
 # -- figures and table ------------------------------------------------------------------------
 
 
 def load(env: str) -> dict[str, list[dict]]:
+    """Every run of ``env`` by run name (``ours``, ``ours-eps0.3``, ...), variants in order."""
     runs: dict[str, list[dict]] = {}
     for variant in VARIANTS:
-        for path in sorted(DATA.glob(f"{env}_{variant}_s*.json")):
-            runs.setdefault(variant, []).append(json.loads(path.read_text()))
+        names = {variant} | {p.name[len(env) + 1:].rsplit("_s", 1)[0] for p in DATA.glob(f"{env}_{variant}-eps*_s*.json")}
+        for name in sorted(names):
+            for path in sorted(DATA.glob(f"{env}_{name}_s*.json")):
+                runs.setdefault(name, []).append(json.loads(path.read_text()))
     return runs
 
 
@@ -255,15 +281,15 @@ def cmd_report(args: argparse.Namespace) -> None:
                 steps = [r["steps"] for r in h]
                 wall = [r["train_time_s"] for r in h]
                 succ = [r["success"] for r in h]
-                label = LABELS[variant] if j == 0 else None
-                axes[0].plot(steps, succ, color=color, alpha=0.8, label=label, marker=".")
-                axes[1].plot(wall, succ, color=color, alpha=0.8, label=label, marker=".")
+                legend = label(variant) if j == 0 else None
+                axes[0].plot(steps, succ, color=color, alpha=0.8, label=legend, marker=".")
+                axes[1].plot(wall, succ, color=color, alpha=0.8, label=legend, marker=".")
             steps_end = min(rec["history"][-1]["steps"] for rec in records)
             ends = ", ".join(f"{rec['history'][-1]['success']:.2f}" for rec in records)
             firsts = ", ".join(str(first_reaching(rec["history"], 0.95, "steps") or "–") for rec in records)
             t = np.mean([rec["history"][-1]["train_time_s"] for rec in records])
             rate = np.mean([rec["history"][-1]["steps"] / max(rec["history"][-1]["train_time_s"], 1e-9) for rec in records])
-            lines.append(f"| {env} | {LABELS[variant]} | {len(records)} | {steps_end:,} | {ends} | {firsts} | {t:.0f} | {rate:.0f} |")
+            lines.append(f"| {env} | {label(variant)} | {len(records)} | {steps_end:,} | {ends} | {firsts} | {t:.0f} | {rate:.0f} |")
         axes[0].set_xlabel("env steps")
         axes[1].set_xlabel("training wall time (s, evaluation excluded)")
         for ax in axes:
@@ -279,6 +305,37 @@ def cmd_report(args: argparse.Namespace) -> None:
         plt.close(fig)
         print(f"wrote {name.relative_to(ROOT)}")
     print("\n".join(lines))
+
+
+def cmd_contacts(args: argparse.Namespace) -> None:
+    """How often a run's collected episodes moved the object (FetchPush: the achieved goal is the
+    object's position), per tenth of the run, from the checkpointed buffer: a policy that never
+    learns to reach the object shows no rise here, whatever its success."""
+    import torch
+    from tensordict import TensorDict
+
+    run = Path(args.run)
+    storage = run / "buffer" / "storage"
+    if not storage.is_dir():
+        sys.exit(f"fetch_compare.py contacts: no checkpointed buffer in {run} (expected {storage})")
+    steps = json.loads((run / "history.json").read_text())["history"][-1]["steps"]
+    td = TensorDict.load_memmap(storage)
+    n = min(steps, td.shape[0]) // 50 * 50  # whole 50-step episodes, never past the last checkpoint
+    start = td["achieved_goal"][:n].reshape(-1, 50, 3)[:, 0]
+    reached = td["next", "achieved_goal"][:n].reshape(-1, 50, 3)
+    goal = td["desired_goal"][:n].reshape(-1, 50, 3)[:, 0]
+    success = td["next", "is_success"][:n].reshape(-1, 50)[:, -1].float()
+    moved = (reached - start[:, None]).norm(dim=-1).amax(-1)  # farthest the object got from its start
+    near = (goal - start).norm(dim=-1) < 0.05  # goals met before any move (Fetch's 5 cm)
+    episodes = moved.shape[0]
+    print(f"{run.name}: {episodes} episodes ({n:,} steps)")
+    print("| episodes | object moved > 1 cm | > 5 cm | success at the end | success, goal > 5 cm away |")
+    print("|---|---|---|---|---|")
+    for part in torch.arange(episodes).tensor_split(args.parts):
+        a, b = int(part[0]), int(part[-1]) + 1
+        far = ~near[a:b]
+        print(f"| {a:,}-{b:,} | {(moved[a:b] > 0.01).float().mean():.3f} | {(moved[a:b] > 0.05).float().mean():.3f} | "
+              f"{success[a:b].mean():.3f} | {success[a:b][far].mean():.3f} |")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -301,11 +358,16 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--eval-episodes", type=int, default=20)
     r.add_argument("--checkpoint-every", type=int, default=0)
     r.add_argument("--no-normalize", action="store_true", help="no running normalisation of the inputs")
+    r.add_argument("--random-eps", type=float, default=0.0,
+                   help="ours / torchrl: share of collected actions drawn at random (DDPG+HER: 0.3); its own run name")
     r.add_argument("--time-limit", type=float, default=None, help="seconds per run, then stop at a checkpoint")
     rep = sub.add_parser("report", help="figures and the markdown table")
     rep.add_argument("--envs", nargs="+", default=["FetchReach-v4", "FetchPush-v4"])
+    c = sub.add_parser("contacts", help="how often a FetchPush run's episodes moved the object")
+    c.add_argument("run", help="a run folder with a checkpoint, e.g. runs/fetch/FetchPush-v4_ours_s0")
+    c.add_argument("--parts", type=int, default=10)
     args = p.parse_args(argv)
-    {"run": cmd_run, "report": cmd_report}[args.cmd](args)
+    {"run": cmd_run, "report": cmd_report, "contacts": cmd_contacts}[args.cmd](args)
 
 
 if __name__ == "__main__":

@@ -19,14 +19,19 @@ grown shapes, relabelled; goals grown at random, seeded) and the horizon
   moves / bound is an upper bound on moves / optimum).
 
 A factorised policy serves any n (``--checkpoint``), so sizes it was not trained at are
-zero-shot. Prints a Markdown table; ``--out`` writes the rows as JSON and ``--figure`` (default:
-beside ``--out``) a log-scale figure of plan length and time per plan against n.
+zero-shot. Prints a Markdown table; ``--out`` writes the rows as JSON (after every searched plan,
+with each plan's moves, bound and time) and ``--figure`` (default: beside ``--out``) a log-scale
+figure of plan length and time per plan against n. A long measurement (100 searches at 50
+modules take about two hours) goes on after a stop with the same command and ``--resume``: the
+rows of ``--out`` made with the same settings keep their results, and only the pairs not yet
+searched are searched (a larger ``--search-goals`` adds pairs to a finished row).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from pathlib import Path
@@ -56,10 +61,27 @@ def policy_alone(policy, starts, goals, bounds, max_steps: int, mode: str, seed:
             "moves_over_bound": _mean(ratios), "s_per_plan": seconds / len(starts)}
 
 
-def search(policy, starts, goals, bounds, max_steps: int, beam: int) -> dict:
-    solved, ratios, moves, times = 0, [], [], []
-    pairs = tqdm(zip(starts, goals, bounds.tolist(), strict=True), total=len(starts), desc="policy search",
-                 unit="plan", leave=False, disable=len(starts) < 10)
+def search_summary(plans: list[dict], pairs: int) -> dict:
+    """Success, moves / bound and time per plan over the searched ``plans`` (one record each:
+    ``moves`` or None, ``bound``, ``s``) of the ``pairs`` pairs to search."""
+    moves = [p["moves"] for p in plans if p["moves"] is not None]
+    ratios = [p["moves"] / p["bound"] for p in plans if p["moves"] is not None]
+    times = [p["s"] for p in plans]
+    done = len(plans)
+    return {"success": len(moves) / done, "pairs": done, "pairs_to_search": pairs, "moves_mean": _mean(moves),
+            "moves_over_bound": _mean(ratios), "s_median": statistics.median(times), "s_max": max(times),
+            "s_mean": statistics.fmean(times), "s_p90": statistics.quantiles(times, n=10)[-1] if done > 1 else times[0],
+            "within_1_1_of_bound": sum(r <= 1.1 for r in ratios) / done}
+
+
+def search(policy, starts, goals, bounds, max_steps: int, beam: int, plans: list[dict] | None = None,
+           on_plan=None) -> dict:
+    """Search the pairs one at a time, after the ``plans`` already made (a resumed run: those
+    pairs are skipped); ``on_plan(plans)`` after each, so a stopped run keeps them."""
+    plans = [] if plans is None else list(plans)
+    todo = list(zip(starts, goals, bounds.tolist(), strict=True))[len(plans):]
+    pairs = tqdm(todo, total=len(starts), initial=len(plans), desc="policy search", unit="plan", leave=False,
+                 disable=len(starts) < 10)
     for start, goal, bound in pairs:
         began = time.perf_counter()
         plan = None
@@ -69,30 +91,66 @@ def search(policy, starts, goals, bounds, max_steps: int, beam: int) -> dict:
                 break
             except PathNotFoundError:
                 continue
-        times.append(time.perf_counter() - began)
-        if plan is not None:
-            solved += 1
-            moves.append(len(plan))
-            ratios.append(len(plan) / bound)
-    return {"success": solved / len(starts), "pairs": len(starts), "moves_mean": _mean(moves),
-            "moves_over_bound": _mean(ratios), "s_median": statistics.median(times), "s_max": max(times),
-            "s_mean": statistics.fmean(times), "s_p90": statistics.quantiles(times, n=10)[-1] if len(times) > 1 else times[0],
-            "within_1_1_of_bound": sum(r <= 1.1 for r in ratios) / len(starts)}
+        plans.append({"moves": None if plan is None else len(plan), "bound": int(bound),
+                      "s": time.perf_counter() - began})
+        if on_plan is not None:
+            on_plan(plans)
+    return plans
 
 
-def measure(policy_file: Path, n: int, goals: int, search_goals: int, beam: int, start: str, seed: int) -> dict:
+def measure(policy_file: Path, n: int, goals: int, search_goals: int, beam: int, start: str, seed: int,
+            previous: dict | None = None, on_row=None) -> dict:
+    """One row: the policy alone on ``goals`` pairs, then search on the first ``search_goals``.
+    ``previous``: this row from a stopped run of the same settings: its results are kept and
+    its searched pairs are not searched again. ``on_row(row)`` after every plan."""
     policy = load_policy(policy_file, num_modules=n)
     max_steps = default_max_steps(n)
     starts, targets = draw_pairs(n, goals, torch.Generator().manual_seed(seed + n), start=start)
     bounds = moves_lower_bound(starts, targets)
     row = {"modules": n, "start": start, "pairs": goals, "max_steps": max_steps,
-           "bound_mean": float(bounds.double().mean()), "checkpoint": str(policy_file)}
+           "bound_mean": float(bounds.double().mean()), "checkpoint": str(policy_file), "seed": seed,
+           "search_beam": beam, "search": None}
     for mode in ("sampled", "loop_free"):
-        row[mode] = policy_alone(policy, starts, targets, bounds, max_steps, mode, seed)
+        row[mode] = previous[mode] if previous else policy_alone(policy, starts, targets, bounds, max_steps, mode, seed)
     k = min(search_goals, goals)
-    row["search"] = search(policy, starts[:k], targets[:k], bounds[:k], max_steps, beam) if k else None
-    row["search_beam"] = beam
+    if on_row is not None:  # the policy-alone results, before the (long) search
+        on_row(row)
+
+    def keep(plans):
+        row["search"], row["search_plans"] = search_summary(plans, k), plans
+        if on_row is not None:
+            on_row(row)
+
+    if k:
+        done = (previous or {}).get("search_plans", [])[:k]
+        keep(search(policy, starts[:k], targets[:k], bounds[:k], max_steps, beam, plans=done, on_plan=keep))
     return row
+
+
+#: What a resumed row must share with the run that goes on from it.
+SAME_RUN = ("start", "pairs", "max_steps", "checkpoint", "seed", "search_beam")
+
+
+def _previous_row(path: Path | None, n: int, settings: dict) -> dict | None:
+    """The row for ``n`` in an earlier ``--out`` file made with the same settings, else None."""
+    if path is None or not path.is_file():
+        return None
+    try:
+        rows = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    for row in rows if isinstance(rows, list) else []:
+        if isinstance(row, dict) and row.get("modules") == n and all(row.get(key) == settings[key] for key in SAME_RUN):
+            return row
+    return None
+
+
+def _write_rows(path: Path, rows: list[dict]) -> None:
+    """Whole or not at all: a stop while writing leaves the previous file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(path.suffix + ".partial")
+    partial.write_text(json.dumps(rows, indent=1) + "\n")
+    os.replace(partial, path)
 
 
 def _pct(value) -> str:
@@ -149,13 +207,17 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=existing_file, default=Path("pretrained/factorised10_paper.pt"))
     parser.add_argument("--seed", type=int, default=2024)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out", type=Path, default=None, help="write the rows as JSON")
+    parser.add_argument("--out", type=Path, default=None, help="write the rows as JSON (after every plan)")
+    parser.add_argument("--resume", action="store_true",
+                        help="keep --out's rows of the same settings and search only the pairs not yet searched")
     parser.add_argument("--figure", type=Path, default=None, help="default: beside --out, .png")
     parser.add_argument("--from-json", type=existing_file, nargs="+", default=None,
                         help="measure nothing: the table and the figure of the rows in these files (earlier --out)")
     args = parser.parse_args()
     if min(args.modules) < 2 or args.goals < 1 or args.search_goals < 0 or args.beam < 1:
         parser.error("need --modules >= 2, --goals >= 1, --search-goals >= 0 and --beam >= 1")
+    if args.resume and args.out is None:
+        parser.error("--resume needs --out (the file to go on from)")
     torch.set_num_threads(args.threads)
     if args.from_json:
         rows = sorted((row for path in args.from_json for row in json.loads(Path(path).read_text())),
@@ -164,13 +226,22 @@ def main() -> None:
         if args.figure:
             print(f"wrote {figure(rows, args.figure)}")
         return
-    rows = []
+    rows: list[dict] = []
     for n in args.modules:
-        rows.append(measure(args.checkpoint, n, args.goals, args.search_goals, args.beam, args.start, args.seed))
-        print(f"{n} modules done: {json.dumps(rows[-1])}", flush=True)
-        if args.out:  # after every n, so a stopped run keeps what it measured
-            args.out.parent.mkdir(parents=True, exist_ok=True)
-            args.out.write_text(json.dumps(rows, indent=1) + "\n")
+        settings = {"start": args.start, "pairs": args.goals, "max_steps": default_max_steps(n),
+                    "checkpoint": str(args.checkpoint), "seed": args.seed, "search_beam": args.beam}
+        previous = _previous_row(args.out, n, settings) if args.resume else None
+        if previous is not None:
+            print(f"{n} modules: resuming, {len(previous.get('search_plans', []))} plans already searched", flush=True)
+
+        def write(row, done=tuple(rows)):  # after every plan, so a stopped run keeps what it measured
+            if args.out:
+                _write_rows(args.out, [*done, row])
+
+        rows.append(measure(args.checkpoint, n, args.goals, args.search_goals, args.beam, args.start, args.seed,
+                            previous=previous, on_row=write))
+        write(rows[-1], tuple(rows[:-1]))
+        print(f"{n} modules done: {json.dumps({k: v for k, v in rows[-1].items() if k != 'search_plans'})}", flush=True)
     print(table(rows))
     target = args.figure or (args.out.with_suffix(".png") if args.out else None)
     if target:

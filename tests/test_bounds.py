@@ -10,7 +10,12 @@ import torch
 from msrs_torchrl import lattice
 from msrs_torchrl.evaluation.pairs import draw_pairs
 from msrs_torchrl.planning import moves_lower_bound, shortest_path_length
-from msrs_torchrl.planning.bounds import _assignment_costs, module_moves_needed
+from msrs_torchrl.planning.bounds import (
+    _assignment_costs,
+    _relaxed_costs,
+    _relaxed_costs_direct,
+    module_moves_needed,
+)
 
 
 def test_every_single_move_needs_exactly_one_move():
@@ -62,6 +67,17 @@ def test_pruned_shift_search_equals_the_whole_box_past_the_dynamic_programme(n, 
     box = torch.tensor(list(itertools.product(range(-reach, reach + 1), repeat=3)))
     brute = _assignment_costs(starts, goals, centre[:, None, :] + box[None]).amin(1).round().long()
     assert torch.equal(moves_lower_bound(starts, goals), brute)
+
+
+@pytest.mark.parametrize("n, start", [(4, "line"), (9, "random"), (20, "random"), (50, "line")])
+def test_relaxation_from_the_distance_field_equals_the_cost_matrices(n, start):
+    """The relaxation read off the goal's distance field is the one summed from the full cost
+    matrices, shift by shift, module 0's term included (on far shifts too)."""
+    starts, goals = draw_pairs(n, 3, torch.Generator().manual_seed(n), "growth", start)
+    shifts = torch.randint(-12, 13, (3, 30, 3), generator=torch.Generator().manual_seed(1))
+    fast = _relaxed_costs(starts.long(), goals.long(), shifts)
+    assert torch.equal(fast, _relaxed_costs_direct(starts.long(), goals.long(), shifts))
+    assert fast.shape == (3, 30) and fast.min() > 0
 
 
 def test_bad_shape_is_a_clear_error():

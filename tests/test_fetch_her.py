@@ -83,3 +83,64 @@ def test_checkpoint_resumes_where_it_stopped(tmp_path):
     assert [row["steps"] for row in resumed.history] == [0, 100, 200, 300]
     ids = resumed.rb.storage[: len(resumed.rb)]["collector", "traj_ids"].unique()
     assert ids.tolist() == list(range(6))  # one id per episode across the resume
+
+
+def test_random_eps_replaces_collected_actions_but_not_evaluated_ones():
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    run = fetch_her.Run(small("ours", random_eps=1.0))
+    policy = run.collection_policy()
+    td = run.env.reset()
+    low, high = run.env.action_spec.space.low, run.env.action_spec.space.high
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        mode = run.actor(td.clone())["action"]
+        assert torch.equal(policy(td.clone())["action"], mode)  # evaluation: the actor alone
+    with set_exploration_type(ExplorationType.RANDOM):
+        drawn = torch.stack([policy(td.clone())["action"] for _ in range(200)])
+    assert ((drawn >= low) & (drawn <= high)).all()
+    # uniform on [-1, 1]: the mean of 200 draws is within 0.3 of 0 (sd 0.04) in every dimension
+    assert drawn.mean(0).abs().max() < 0.3 and drawn.std(0).min() > 0.45
+    assert fetch_her.Run(small("ours")).collection_policy() is not None
+
+
+def test_sigterm_stops_after_the_episode_with_a_checkpoint(tmp_path, monkeypatch):
+    import os
+    import signal
+
+    cfg = small("ours", checkpoint_every=100)
+    run = fetch_her.Run(cfg, tmp_path)
+    add = run.add_episode
+
+    def add_then_signal(data):
+        add(data)
+        if run.episodes == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(run, "add_episode", add_then_signal)
+    before = signal.getsignal(signal.SIGTERM)
+    run.train(log=False)
+    assert run.stop_signal == signal.SIGTERM and run.steps == 150
+    assert signal.getsignal(signal.SIGTERM) is before  # the previous handler is back
+    resumed = fetch_her.Run(small("ours", checkpoint_every=100), tmp_path)
+    assert resumed.steps == 150 and len(resumed.rb) == 150 and resumed.episodes == 3
+    resumed.train(log=False)
+    assert resumed.steps == 300 and resumed.stop_signal is None
+    assert [row["steps"] for row in resumed.history] == [0, 100, 200, 300]
+
+
+def test_fetch_compare_contacts_reads_a_checkpointed_run(tmp_path, capsys):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import fetch_compare
+
+    assert fetch_compare.run_name("ours", 0.3) == "ours-eps0.3" and fetch_compare.run_name("ours") == "ours"
+    assert fetch_compare.label("ours-eps0.3") == "HindsightRelabel (ours), 30% random actions"
+    cfg = small("ours", checkpoint_every=100)
+    cfg.steps = 200
+    fetch_her.Run(cfg, tmp_path).train(log=False)
+    fetch_compare.main(["contacts", str(tmp_path), "--parts", "2"])
+    rows = capsys.readouterr().out.strip().splitlines()
+    assert rows[0] == f"{tmp_path.name}: 4 episodes (200 steps)" and len(rows) == 5
+    # FetchReach's achieved goal is the gripper: random actions move it in every episode
+    assert rows[3].startswith("| 0-2 | 1.000 |") and rows[4].startswith("| 2-4 | 1.000 |")
+    with pytest.raises(SystemExit, match="no checkpointed buffer"):
+        fetch_compare.main(["contacts", str(tmp_path / "missing")])

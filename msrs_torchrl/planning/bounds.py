@@ -47,13 +47,39 @@ def _cost_matrices(starts: torch.Tensor, goals: torch.Tensor, shifts: torch.Tens
     return cost
 
 
-def _relaxed_costs(starts: torch.Tensor, goals: torch.Tensor, shifts: torch.Tensor) -> torch.Tensor:
-    """``(P, T)``: each module's cheapest goal cell, summed (no one-to-one assignment): a lower
-    bound on :func:`_assignment_costs` that needs no assignment solver."""
+def _relaxed_costs_direct(starts: torch.Tensor, goals: torch.Tensor, shifts: torch.Tensor) -> torch.Tensor:
+    """:func:`_relaxed_costs` from the full cost matrices, ``T n^2`` entries a pair (the
+    reference the distance-field version is tested against)."""
     P, n, _ = starts.shape
     step = max(1, _MAX_ENTRIES // max(1, P * n * n))
     return torch.cat([_cost_matrices(starts, goals, shifts[:, t:t + step]).amin(-1).sum(-1)
                       for t in range(0, shifts.shape[1], step)], 1)
+
+
+def _relaxed_costs(starts: torch.Tensor, goals: torch.Tensor, shifts: torch.Tensor) -> torch.Tensor:
+    """``(P, T)``: each module's cheapest goal cell, summed (no one-to-one assignment): a lower
+    bound on :func:`_assignment_costs` that needs no assignment solver.
+
+    Module i's cheapest cell under shift t is the goal's distance field at ``s_i - t``, so the
+    field is computed once on the box those points span and read ``T n`` times, instead of
+    ``T n^2`` cost entries (at 50 modules thousands of shifts matter: 10-50 times fewer
+    operations, and no multi-gigabyte temporaries)."""
+    P, n, _ = starts.shape
+    # Module 0 must end on the goal's origin cell: its term is the moves to the shift itself.
+    module0 = module_moves_needed(shifts.neg())  # starts[:, 0] is the origin
+    points = starts[:, 1:, None, :] - shifts[:, None, :, :]  # (P, n-1, T, 3)
+    low = points.flatten(1, 2).amin(1)  # (P, 3)
+    extent = (points.flatten(1, 2).amax(1) - low + 1).amax(0)  # one box shape for the chunk
+    axes = [torch.arange(int(e), device=starts.device) for e in extent]
+    cells = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).view(-1, 3)  # (C, 3)
+    step = max(1, _MAX_ENTRIES // max(1, P * n))
+    field = torch.cat([
+        module_moves_needed(low[:, None, None, :] + cells[None, c:c + step, None, :] - goals[:, None, :, :]).amin(-1)
+        for c in range(0, cells.shape[0], step)], 1)  # (P, C): moves to the nearest goal cell
+    local = points - low[:, None, None, :]
+    flat = (local[..., 0] * extent[1] + local[..., 1]) * extent[2] + local[..., 2]  # (P, n-1, T)
+    reads = field.gather(1, flat.flatten(1)).view(flat.shape)
+    return (module0 + reads.sum(1)).to(torch.float32)
 
 
 def _assignment_costs(

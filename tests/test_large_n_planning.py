@@ -1,0 +1,58 @@
+"""``experiments/large_n_planning.py`` keeps every searched plan as it goes and a stopped
+measurement resumes where it stopped (``--out`` + ``--resume``): the policy-alone results and
+the plans already made are kept, only the rest are searched."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+CHECKPOINT = ROOT / "pretrained" / "factorised4_paper.pt"
+torch.set_num_threads(1)
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("large_n_planning", ROOT / "experiments" / "large_n_planning.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_a_stopped_measurement_resumes_with_the_plans_it_made(tmp_path, monkeypatch):
+    lnp = _script()
+    written = []
+    first = lnp.measure(CHECKPOINT, 4, goals=3, search_goals=2, beam=2, start="line", seed=5,
+                        on_row=lambda row: written.append(json.loads(json.dumps(row))))
+    assert len(first["search_plans"]) == 2 and first["search"]["pairs"] == 2
+    # the policy-alone results before any search, then after every plan, then the row
+    assert [len(row.get("search_plans", [])) for row in written] == [0, 1, 2, 2]
+    assert written[0]["search"] is None and written[0]["sampled"] == first["sampled"]
+    out = tmp_path / "rows.json"
+    lnp._write_rows(out, [first])
+    settings = {key: first[key] for key in lnp.SAME_RUN}
+    previous = lnp._previous_row(out, 4, settings)
+    assert previous == json.loads(json.dumps(first))
+    assert lnp._previous_row(out, 4, {**settings, "seed": 6}) is None  # other pairs: start again
+    assert lnp._previous_row(out, 5, settings) is None
+
+    calls = []
+    search = lnp.policy_search
+    monkeypatch.setattr(lnp, "policy_search", lambda *a, **k: calls.append(1) or search(*a, **k))
+    resumed = lnp.measure(CHECKPOINT, 4, goals=3, search_goals=3, beam=2, start="line", seed=5, previous=previous)
+    assert len(calls) == 1  # only the third pair is searched
+    assert resumed["search_plans"][:2] == previous["search_plans"] and len(resumed["search_plans"]) == 3
+    assert resumed["sampled"] == previous["sampled"] and resumed["search"]["pairs"] == 3
+    fresh = lnp.measure(CHECKPOINT, 4, goals=3, search_goals=3, beam=2, start="line", seed=5)
+    assert [p["moves"] for p in fresh["search_plans"]] == [p["moves"] for p in resumed["search_plans"]]
+
+
+def test_a_damaged_out_file_is_not_resumed_from(tmp_path):
+    lnp = _script()
+    out = tmp_path / "rows.json"
+    out.write_text("[{\"modules\": 4, ")  # cut off mid-write by an older version
+    assert lnp._previous_row(out, 4, {key: None for key in lnp.SAME_RUN}) is None
+    assert lnp._previous_row(tmp_path / "missing.json", 4, {}) is None
