@@ -27,7 +27,8 @@ and is skipped when that file is complete, so a stopped sweep goes on where it s
 FetchPush runs checkpoint under ``runs/fetch/`` and resume from there (``--time-limit`` stops
 a run cleanly after that many seconds, as does SIGTERM or Ctrl-C after the episode under way; run
 the same command again to go on). ``--random-eps 0.3`` collects 30% of the actions uniformly at
-random (DDPG+HER's exploration), a run of its own (``ours-eps0.3``). ``contacts RUN`` reads a
+random (DDPG+HER's exploration), a run of its own (``ours-eps0.3``); ``--tag NAME`` names a run
+with other settings of its own (``ours-eps0.3+NAME``). ``contacts RUN`` reads a
 run's checkpointed buffer and says how often its episodes moved the object::
 
     python experiments/fetch_compare.py contacts runs/fetch/FetchPush-v4_ours_s0
@@ -38,6 +39,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import re
 import signal
 import sys
 import time
@@ -61,9 +63,11 @@ LABELS = {
 }
 
 
-def run_name(variant: str, random_eps: float = 0.0) -> str:
-    """``ours``, or ``ours-eps0.3`` for a run whose collection takes 30% random actions."""
-    return f"{variant}-eps{random_eps:g}" if random_eps else variant
+def run_name(variant: str, random_eps: float = 0.0, tag: str = "") -> str:
+    """``ours``; ``ours-eps0.3`` for a run whose collection takes 30% random actions;
+    ``ours-eps0.3+TAG`` for one with other settings of its own (``--tag``)."""
+    name = f"{variant}-eps{random_eps:g}" if random_eps else variant
+    return f"{name}+{tag}" if tag else name
 
 
 def result_path(env: str, name: str, seed: int) -> Path:
@@ -71,8 +75,9 @@ def result_path(env: str, name: str, seed: int) -> Path:
 
 
 def label(name: str) -> str:
+    name, _, tag = name.partition("+")
     variant, _, eps = name.partition("-eps")
-    return LABELS[variant] + (f", {float(eps):.0%} random actions" if eps else "")
+    return LABELS[variant] + (f", {float(eps):.0%} random actions" if eps else "") + (f" ({tag})" if tag else "")
 
 
 # -- SB3 ---------------------------------------------------------------------------------------
@@ -181,10 +186,10 @@ def run_sb3(cfg, out: Path, time_limit: float | None) -> dict:
 # -- one run ----------------------------------------------------------------------------------
 
 
-def run_one(cfg, variant: str, time_limit: float | None) -> dict:
+def run_one(cfg, variant: str, time_limit: float | None, tag: str = "") -> dict:
     import torch
 
-    out = RUNS / f"{cfg.env}_{run_name(variant, cfg.random_eps)}_s{cfg.seed}"
+    out = RUNS / f"{cfg.env}_{run_name(variant, cfg.random_eps, tag)}_s{cfg.seed}"
     start = time.perf_counter()
     if variant == "sb3":
         record = run_sb3(cfg, out, time_limit)
@@ -214,9 +219,11 @@ def cmd_run(args: argparse.Namespace) -> None:
     DATA.mkdir(parents=True, exist_ok=True)
     for seed in args.seeds:
         for variant in args.variants:
+            if not re.fullmatch(r"[A-Za-z0-9.-]*", args.tag):
+                sys.exit(f"fetch_compare.py: --tag {args.tag!r}: letters, digits, '.' and '-' only (it names files)")
             if variant == "sb3" and args.random_eps:
                 sys.exit("fetch_compare.py: --random-eps is for our agent only (SB3's SAC has no such option)")
-            path = result_path(args.env, run_name(variant, args.random_eps), seed)
+            path = result_path(args.env, run_name(variant, args.random_eps, args.tag), seed)
             if path.exists() and json.loads(path.read_text())["history"][-1]["steps"] >= args.steps:
                 print(f"{path.name}: done, skipped", flush=True)
                 continue
@@ -227,7 +234,7 @@ def cmd_run(args: argparse.Namespace) -> None:
                 checkpoint_every=args.checkpoint_every, threads=1, normalize=not args.no_normalize,
                 random_eps=args.random_eps,
             )
-            record = run_one(cfg, variant, args.time_limit)
+            record = run_one(cfg, variant, args.time_limit, args.tag)
             stopped_by = record.pop("stopped_by", None)
             cfg_dict = {k: v for k, v in vars(cfg).items()}
             cfg_dict["buffer"] = variant
@@ -246,7 +253,8 @@ def load(env: str) -> dict[str, list[dict]]:
     """Every run of ``env`` by run name (``ours``, ``ours-eps0.3``, ...), variants in order."""
     runs: dict[str, list[dict]] = {}
     for variant in VARIANTS:
-        names = {variant} | {p.name[len(env) + 1:].rsplit("_s", 1)[0] for p in DATA.glob(f"{env}_{variant}-eps*_s*.json")}
+        others = [*DATA.glob(f"{env}_{variant}-eps*_s*.json"), *DATA.glob(f"{env}_{variant}+*_s*.json")]
+        names = {variant} | {p.name[len(env) + 1:].rsplit("_s", 1)[0] for p in others}
         for name in sorted(names):
             for path in sorted(DATA.glob(f"{env}_{name}_s*.json")):
                 runs.setdefault(name, []).append(json.loads(path.read_text()))
@@ -360,6 +368,7 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--no-normalize", action="store_true", help="no running normalisation of the inputs")
     r.add_argument("--random-eps", type=float, default=0.0,
                    help="ours / torchrl: share of collected actions drawn at random (DDPG+HER: 0.3); its own run name")
+    r.add_argument("--tag", default="", help="a name for a run with settings of its own: runs/fetch/<env>_<variant>+TAG_s<seed>")
     r.add_argument("--time-limit", type=float, default=None, help="seconds per run, then stop at a checkpoint")
     rep = sub.add_parser("report", help="figures and the markdown table")
     rep.add_argument("--envs", nargs="+", default=["FetchReach-v4", "FetchPush-v4"])

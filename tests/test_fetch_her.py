@@ -144,3 +144,21 @@ def test_fetch_compare_contacts_reads_a_checkpointed_run(tmp_path, capsys):
     assert rows[3].startswith("| 0-2 | 1.000 |") and rows[4].startswith("| 2-4 | 1.000 |")
     with pytest.raises(SystemExit, match="no checkpointed buffer"):
         fetch_compare.main(["contacts", str(tmp_path / "missing")])
+
+
+def test_fetch_compare_names_runs_by_their_settings(tmp_path, monkeypatch):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import fetch_compare
+
+    assert fetch_compare.run_name("ours-paired", 0.3, "w2") == "ours-paired-eps0.3+w2"
+    assert fetch_compare.run_name("ours", 0.0, "w2") == "ours+w2"
+    assert fetch_compare.label("ours-paired-eps0.3+w2") == (
+        "HindsightSampler + HindsightRelabel(paired) (ours), 30% random actions (w2)")
+    monkeypatch.setattr(fetch_compare, "DATA", tmp_path)
+    for name in ("ours", "ours-eps0.3", "ours-paired-eps0.3+w2", "ours+w2"):
+        (tmp_path / f"FetchPush-v4_{name}_s0.json").write_text(f'{{"variant": "{name}"}}')
+    runs = fetch_compare.load("FetchPush-v4")
+    assert sorted(runs) == ["ours", "ours+w2", "ours-eps0.3", "ours-paired-eps0.3+w2"]
+    assert all(len(records) == 1 and records[0]["variant"] == name for name, records in runs.items())
+    with pytest.raises(SystemExit, match="--tag 'a_b'"):
+        fetch_compare.main(["run", "--env", "FetchReach-v4", "--variants", "ours", "--tag", "a_b", "--seeds", "0"])

@@ -15,6 +15,7 @@ from msrs_torchrl.networks import make_actor
 from msrs_torchrl.planning import (
     PathNotFoundError,
     configuration_hash,
+    loop_free_actions,
     plan,
     policy_rollout,
     policy_search,
@@ -154,6 +155,38 @@ def test_loop_free_rollouts_never_revisit_a_configuration():
     single = policy_rollout(policy, starts[0], goals[0], max_steps=200) if loop_free.success[0] else None
     if single is not None:
         assert play_in_env(starts[0], goals[0], single)
+
+
+def _loop_free_by_every_successor(log_probs, mask, positions, visited):
+    """The definition, every action's successor looked up (what loop_free_actions must equal)."""
+    count, actions = mask.shape
+    every = torch.arange(actions).expand(count, actions)
+    successors = lattice.apply_actions(positions[:, None].expand(count, actions, *positions.shape[1:]), every)
+    revisits = (configuration_hash(successors)[:, :, None] == visited[:, None, :]).any(-1)
+    fresh = mask & ~revisits
+    allowed = torch.where(fresh.any(-1, keepdim=True), fresh, mask)
+    return log_probs.masked_fill(~allowed, -torch.inf).argmax(-1)
+
+
+@pytest.mark.parametrize("n", [4, 8])
+def test_loop_free_actions_from_a_few_candidates_equal_the_full_check(n):
+    """Only the most probable valid actions' successors are built first; rows where they all
+    lead back (here: visited holds the successors of most, or all, valid actions) fall back to
+    every action. Ties in the log-probabilities go to the lower index, as argmax."""
+    generator = torch.Generator().manual_seed(n)
+    positions = lattice.random_configurations(n, 48, generator=generator)
+    mask = lattice.valid_action_mask(positions)
+    log_probs = torch.randint(0, 4, mask.shape, generator=generator).float()  # many ties
+    count, actions = mask.shape
+    every = torch.arange(actions).expand(count, actions)
+    successors = configuration_hash(lattice.apply_actions(positions[:, None].expand(count, actions, n, 3), every))
+    share = torch.tensor([0.0, 0.3, 0.9, 1.0]).repeat(count // 4)[:, None]  # of the valid successors visited
+    seen = mask & (torch.rand(mask.shape, generator=generator) < share)
+    visited = torch.where(seen, successors, configuration_hash(positions)[:, None])
+    for candidates in (1, 3, 8):
+        fast = loop_free_actions(log_probs, mask, positions, visited, candidates=candidates)
+        assert torch.equal(fast, _loop_free_by_every_successor(log_probs, mask, positions, visited))
+    assert bool(mask.gather(1, fast[:, None]).all())
 
 
 def test_search_mode_of_run_episodes_plays_the_plans_in_the_env():

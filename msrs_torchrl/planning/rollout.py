@@ -14,25 +14,53 @@ from msrs_torchrl.planning.states import configuration_hash
 __all__ = ["loop_free_actions", "policy_rollout"]
 
 
+#: Successors built first per row: the most probable valid actions (at 50 modules, 8 of 2,401).
+LOOP_FREE_CANDIDATES = 8
+
+
 def loop_free_actions(
-    log_probs: torch.Tensor, mask: torch.Tensor, positions: torch.Tensor, visited: torch.Tensor
+    log_probs: torch.Tensor, mask: torch.Tensor, positions: torch.Tensor, visited: torch.Tensor,
+    candidates: int = LOOP_FREE_CANDIDATES,
 ) -> torch.Tensor:
-    """Per row, the most probable valid action whose successor is not in ``visited``.
+    """Per row, the most probable valid action whose successor is not in ``visited`` (of equally
+    probable ones, the lowest action index, as ``argmax``).
 
     ``log_probs``, ``mask``: ``(B, A)``; ``positions``: ``(B, n, 3)``; ``visited``: ``(B, T)``
     labelled hashes (:func:`configuration_hash`) of the configurations visited so far, the
     current one included (pad with any visited hash). Where every valid action leads back, the
     most probable valid action is taken (so a row is never stuck on an invalid one).
+
+    Only the ``candidates`` most probable valid actions' successors are built and looked up;
+    rows where all of those lead back get every action's (the same answer, at a fraction of
+    the cost: the full check builds ``A`` successors and ``A T`` comparisons a row).
     """
     count, actions = mask.shape
+    scores = log_probs.masked_fill(~mask, -torch.inf)
+    k = min(candidates, actions)
+    # stable: among equal scores the lower index first, so the first fresh one is argmax's pick
+    order = torch.sort(scores, dim=-1, descending=True, stable=True).indices[:, :k]  # (B, k)
+    valid = mask.gather(1, order)
+    fresh = valid & ~_revisits(positions, order, visited)
+    found = fresh.any(-1)
+    chosen = order.gather(1, fresh.long().argmax(-1, keepdim=True)).squeeze(-1)  # the first fresh
+    # Rows with no fresh candidate: beyond them, if valid actions are left, or the best valid.
+    rest = (~found & (mask.sum(-1) > k)).nonzero().squeeze(-1)
+    chosen = torch.where(found, chosen, scores.argmax(-1))
+    if rest.numel():
+        every = torch.arange(actions, device=mask.device).expand(rest.numel(), actions)
+        fresh_all = mask[rest] & ~_revisits(positions[rest], every, visited[rest])
+        allowed = torch.where(fresh_all.any(-1, keepdim=True), fresh_all, mask[rest])
+        chosen[rest] = scores[rest].masked_fill(~allowed, -torch.inf).argmax(-1)
+    return chosen
+
+
+def _revisits(positions: torch.Tensor, actions: torch.Tensor, visited: torch.Tensor) -> torch.Tensor:
+    """``(B, k)``: whether action ``actions[b, j]`` leads row b to a configuration in ``visited[b]``."""
+    count, k = actions.shape
     n = positions.shape[-2]
-    every = torch.arange(actions, device=mask.device).expand(count, actions)
-    successors = lattice.apply_actions(positions[:, None].expand(count, actions, n, 3), every)
-    hashes = configuration_hash(successors)  # (B, A)
-    revisits = (hashes[:, :, None] == visited[:, None, :]).any(-1)
-    fresh = mask & ~revisits
-    allowed = torch.where(fresh.any(-1, keepdim=True), fresh, mask)
-    return log_probs.masked_fill(~allowed, -torch.inf).argmax(-1)
+    successors = lattice.apply_actions(positions[:, None].expand(count, k, n, 3), actions)
+    hashes = configuration_hash(successors)  # (B, k)
+    return (hashes[:, :, None] == visited[:, None, :]).any(-1)
 
 
 @torch.no_grad()

@@ -257,7 +257,9 @@ def _train(cfg: DictConfig, run_dir: Path, resume_state: dict | None, on_epoch, 
             for key, value in metrics.items():
                 logger.log_scalar(key, value, step=counters.epoch)
         bar.update(1)
-        bar.set_postfix(success=f"{metrics.get('success_rate', float('nan')):.3f}", alpha=f"{metrics.get('alpha', float('nan')):.3f}")
+        # alpha is only logged once the actor moves (not during loss.actor_warmup_steps)
+        bar.set_postfix({key: f"{metrics[name]:.3f}" for key, name in (("success", "success_rate"), ("alpha", "alpha"))
+                         if name in metrics})
         due_by_time = bool(every_min) and time.perf_counter() - saved_at >= 60 * every_min
         if (counters.epoch % cfg.checkpoint.every == 0 or counters.epoch == cfg.epochs or out_of_time or due_by_time
                 or stop.signum is not None):
