@@ -1,4 +1,4 @@
-"""SAC with hindsight relabelling on Gymnasium-Robotics Fetch tasks, from TorchRL's own parts.
+"""SAC (or TD3) with hindsight relabelling on Gymnasium-Robotics Fetch tasks, from TorchRL's own parts.
 
 TorchRL's ``GymEnv``, ``Collector``, ``ReplayBuffer``, ``SliceSampler``, ``SACLoss`` and
 ``SoftUpdate``, with one piece from this project: :class:`HindsightRelabel`, a replay-buffer
@@ -27,7 +27,9 @@ and for each a future step of its episode, whose achieved goal ``HindsightRelabe
 relabels it with (the faster buffer: two stored rows read a transition).
 
 ``--random-eps 0.3`` replaces 30% of the collected actions by uniform random ones (TorchRL's
-``EGreedyModule`` after the actor: DDPG+HER's ``random_eps``). SIGTERM or Ctrl-C stops a run after
+``EGreedyModule`` after the actor: DDPG+HER's ``random_eps``). ``--algo td3`` trains TorchRL's
+``TD3Loss`` instead, DDPG+HER's recipe: a deterministic tanh actor, Gaussian exploration noise
+(``--noise``, ``AdditiveGaussianModule``) and ``--action-l2``, a penalty on large actions. SIGTERM or Ctrl-C stops a run after
 the episode under way, with a checkpoint when ``--checkpoint-every`` is set.
 """
 
@@ -51,8 +53,15 @@ from torchrl.data import HERReplayBuffer, LazyTensorStorage, ReplayBuffer, Slice
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 from torchrl.envs.gym_like import default_info_dict_reader
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import MLP, EGreedyModule, ProbabilisticActor, TanhNormal, ValueOperator
-from torchrl.objectives import SACLoss, SoftUpdate
+from torchrl.modules import (
+    MLP,
+    AdditiveGaussianModule,
+    EGreedyModule,
+    ProbabilisticActor,
+    TanhNormal,
+    ValueOperator,
+)
+from torchrl.objectives import SACLoss, SoftUpdate, TD3Loss
 
 # The one piece of this project; importing it imports the msrs_torchrl package (see README).
 from msrs_torchrl.training.her import GoalEnvReward, HindsightRelabel
@@ -61,6 +70,7 @@ from msrs_torchrl.training.her_sampler import HindsightSampler
 EPISODE_STEPS = 50  # every Fetch task: 50 steps, ended by the time limit only
 TRAJ_KEY = ("collector", "traj_ids")
 BUFFERS = ("ours", "ours-paired", "torchrl", "torchrl-next")
+ALGOS = ("sac", "td3")
 
 
 @dataclass
@@ -79,6 +89,9 @@ class Config:
     alpha_init: float = 0.1  # SAC's entropy coefficient at the start (then tuned, target -dim(A))
     her_ratio: float = 0.8
     random_eps: float = 0.0  # share of collected actions drawn uniformly at random (DDPG+HER's 0.3)
+    algo: str = "sac"  # sac: SACLoss (a squashed-Gaussian actor) | td3: TD3Loss (a deterministic actor)
+    noise: float = 0.2  # td3: std of the Gaussian noise added to collected actions (DDPG+HER's 0.2)
+    action_l2: float = 0.0  # td3: weight of the mean squared action in the actor loss (DDPG+HER's 1.0)
     learning_starts: int = 1_000  # random actions, no updates, before this many steps
     utd: float = 0.5  # gradient steps per env step (done after each episode)
     capacity: int = 1_000_000
@@ -163,11 +176,24 @@ class _Cat(nn.Module):
 INPUT_KEYS = ["observation", "achieved_goal", "desired_goal"]
 
 
-def make_agent(env: TransformedEnv, cfg: Config) -> tuple[ProbabilisticActor, SACLoss, RunningNorm]:
+def make_agent(env: TransformedEnv, cfg: Config) -> tuple[TensorDictModule, SACLoss | TD3Loss, RunningNorm]:
     keys = INPUT_KEYS
     obs = sum(env.observation_spec[k].shape[-1] for k in keys)
     act = env.action_spec.shape[-1]
     norm = RunningNorm(obs)
+    qnet = ValueOperator(
+        _Cat(MLP(in_features=obs + act, out_features=1, num_cells=cfg.hidden, activation_class=nn.ReLU), norm),
+        in_keys=[*keys, "action"],
+    )
+    if cfg.algo == "td3":  # DDPG+HER's deterministic actor (tanh into Fetch's [-1, 1] actions), TD3's critics
+        actor = TensorDictModule(
+            _Cat(MLP(in_features=obs, out_features=act, num_cells=cfg.hidden, activation_class=nn.ReLU), norm,
+                 head=nn.Tanh()),
+            in_keys=keys, out_keys=["action"],
+        )
+        loss = TD3Loss(actor, qnet, action_spec=env.action_spec, num_qvalue_nets=2, loss_function="l2")
+        loss.make_value_estimator(gamma=cfg.gamma)
+        return actor, loss, norm
     actor_net = _Cat(
         MLP(in_features=obs, out_features=2 * act, num_cells=cfg.hidden, activation_class=nn.ReLU),
         norm,
@@ -180,10 +206,6 @@ def make_agent(env: TransformedEnv, cfg: Config) -> tuple[ProbabilisticActor, SA
         distribution_class=TanhNormal,
         distribution_kwargs={"low": env.action_spec.space.low, "high": env.action_spec.space.high},
         return_log_prob=False,
-    )
-    qnet = ValueOperator(
-        _Cat(MLP(in_features=obs + act, out_features=1, num_cells=cfg.hidden, activation_class=nn.ReLU), norm),
-        in_keys=[*keys, "action"],
     )
     loss = SACLoss(actor, qnet, num_qvalue_nets=2, loss_function="l2", alpha_init=cfg.alpha_init, delay_qvalue=True)
     loss.make_value_estimator(gamma=cfg.gamma)
@@ -280,7 +302,11 @@ class Run:
     def update(self) -> dict[str, float]:
         batch = self.rb.sample()
         losses = self.loss(batch)
-        total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
+        if self.cfg.action_l2:  # DDPG+HER's penalty on large actions, in the actor's loss
+            actions = self.actor(batch.select(*INPUT_KEYS).clone())["action"]
+            losses["loss_action_l2"] = self.cfg.action_l2 * actions.square().mean()
+        # each term trains its own networks (the losses detach the others' parameters)
+        total = sum(value for key, value in losses.items() if key.startswith("loss"))
         self.optim.zero_grad()
         total.backward()
         self.optim.step()
@@ -301,13 +327,16 @@ class Run:
         self.episodes += 1
 
     def collection_policy(self):
-        """The actor, and with ``random_eps`` a uniform random action instead of its sample on
-        that share of steps (TorchRL's ``EGreedyModule``; it acts only when exploring, so the
-        deterministic evaluation sees the actor alone)."""
-        eps = self.cfg.random_eps
-        if not eps:
-            return self.actor
-        return TensorDictSequential(self.actor, EGreedyModule(self.env.action_spec, eps_init=eps, eps_end=eps))
+        """The actor; for ``td3`` Gaussian noise on its actions (``AdditiveGaussianModule``); with
+        ``random_eps`` a uniform random action instead on that share of steps (``EGreedyModule``).
+        Both act only when exploring, so the deterministic evaluation sees the actor alone."""
+        eps, modules = self.cfg.random_eps, [self.actor]
+        if self.cfg.algo == "td3":  # a deterministic actor explores by Gaussian noise (clipped to the bounds)
+            modules.append(AdditiveGaussianModule(self.env.action_spec, sigma_init=self.cfg.noise,
+                                                  sigma_end=self.cfg.noise, annealing_num_steps=1))
+        if eps:
+            modules.append(EGreedyModule(self.env.action_spec, eps_init=eps, eps_end=eps))
+        return modules[0] if len(modules) == 1 else TensorDictSequential(*modules)
 
     def collector(self) -> Collector:
         left = self.cfg.steps - self.steps
@@ -421,6 +450,9 @@ class Run:
 
     def load(self) -> None:
         state = torch.load(self.out / "state.pt", weights_only=False)
+        theirs = state["config"].get("algo", "sac")
+        if theirs != self.cfg.algo:
+            raise ValueError(f"{self.out}: a checkpoint of --algo {theirs}, not {self.cfg.algo}; use another --out")
         self.loss.load_state_dict(state["loss"])
         self.optim.load_state_dict(state["optim"])
         self.norm.load_state_dict(state["norm"])
@@ -447,6 +479,10 @@ def parse_args(argv: list[str] | None = None) -> tuple[Config, str | None]:
     cfg = Config(**args)
     if cfg.buffer not in BUFFERS:
         p.error(f"--buffer must be one of {BUFFERS}")
+    if cfg.algo not in ALGOS:
+        p.error(f"--algo must be one of {ALGOS}")
+    if cfg.algo != "td3" and cfg.action_l2:
+        p.error("--action-l2 is for --algo td3 (SAC's actor is kept near zero by its entropy term)")
     return cfg, out
 
 

@@ -221,8 +221,12 @@ def cmd_run(args: argparse.Namespace) -> None:
         for variant in args.variants:
             if not re.fullmatch(r"[A-Za-z0-9.-]*", args.tag):
                 sys.exit(f"fetch_compare.py: --tag {args.tag!r}: letters, digits, '.' and '-' only (it names files)")
-            if variant == "sb3" and args.random_eps:
-                sys.exit("fetch_compare.py: --random-eps is for our agent only (SB3's SAC has no such option)")
+            if variant == "sb3" and (args.random_eps or args.algo != "sac"):
+                sys.exit("fetch_compare.py: --random-eps and --algo are for our agent only (the SB3 peer is its SAC)")
+            if args.algo == "sac" and args.action_l2:
+                sys.exit("fetch_compare.py: --action-l2 is for --algo td3")
+            if args.algo != "sac" and not args.tag:
+                sys.exit("fetch_compare.py: --algo td3 needs a --tag (its runs and results are named by it)")
             path = result_path(args.env, run_name(variant, args.random_eps, args.tag), seed)
             if path.exists() and json.loads(path.read_text())["history"][-1]["steps"] >= args.steps:
                 print(f"{path.name}: done, skipped", flush=True)
@@ -232,7 +236,7 @@ def cmd_run(args: argparse.Namespace) -> None:
                 slices=args.slices, lr=args.lr, gamma=args.gamma, tau=args.tau, utd=args.utd, alpha_init=args.alpha_init,
                 eval_every=args.eval_every, eval_episodes=args.eval_episodes,
                 checkpoint_every=args.checkpoint_every, threads=1, normalize=not args.no_normalize,
-                random_eps=args.random_eps,
+                random_eps=args.random_eps, algo=args.algo, noise=args.noise, action_l2=args.action_l2,
             )
             record = run_one(cfg, variant, args.time_limit, args.tag)
             stopped_by = record.pop("stopped_by", None)
@@ -368,6 +372,9 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--no-normalize", action="store_true", help="no running normalisation of the inputs")
     r.add_argument("--random-eps", type=float, default=0.0,
                    help="ours / torchrl: share of collected actions drawn at random (DDPG+HER: 0.3); its own run name")
+    r.add_argument("--algo", choices=("sac", "td3"), default="sac", help="ours / torchrl: SACLoss or TD3Loss")
+    r.add_argument("--noise", type=float, default=0.2, help="td3: std of the exploration noise")
+    r.add_argument("--action-l2", type=float, default=0.0, help="td3: penalty on large actions (DDPG+HER: 1.0)")
     r.add_argument("--tag", default="", help="a name for a run with settings of its own: runs/fetch/<env>_<variant>+TAG_s<seed>")
     r.add_argument("--time-limit", type=float, default=None, help="seconds per run, then stop at a checkpoint")
     rep = sub.add_parser("report", help="figures and the markdown table")

@@ -162,3 +162,32 @@ def test_fetch_compare_names_runs_by_their_settings(tmp_path, monkeypatch):
     assert all(len(records) == 1 and records[0]["variant"] == name for name, records in runs.items())
     with pytest.raises(SystemExit, match="--tag 'a_b'"):
         fetch_compare.main(["run", "--env", "FetchReach-v4", "--variants", "ours", "--tag", "a_b", "--seeds", "0"])
+
+
+def test_td3_trains_a_deterministic_actor_that_explores_only_when_collecting(tmp_path):
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    cfg = small("ours-paired", algo="td3", noise=0.2, action_l2=1.0, checkpoint_every=100)
+    run = fetch_her.Run(cfg, tmp_path)
+    td = run.env.reset()
+    policy = run.collection_policy()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        mode = run.actor(td.clone())["action"]
+        assert torch.equal(policy(td.clone())["action"], mode)  # evaluation: the actor alone
+    with set_exploration_type(ExplorationType.RANDOM):
+        noisy = torch.stack([policy(td.clone())["action"] for _ in range(200)])
+    assert ((noisy >= -1) & (noisy <= 1)).all()
+    # noise of std 0.2 around the actor's action (clipped at the bounds): sd 0.1 to 0.25
+    spread = noisy.std(0)
+    assert (spread > 0.1).all() and (spread < 0.25).all()
+    before = [p.detach().clone() for p in run.actor.parameters()]
+    run.train(log=False)
+    losses = run.update()
+    assert {"loss_actor", "loss_qvalue", "loss_action_l2"} <= set(losses)
+    assert run.updates > 0 and any(not torch.equal(a, b) for a, b in zip(before, run.actor.parameters()))
+    resumed = fetch_her.Run(cfg, tmp_path)  # the checkpoint of the same algorithm resumes
+    assert resumed.steps == 300 and resumed.history == run.history
+    with pytest.raises(ValueError, match="a checkpoint of --algo td3, not sac"):
+        fetch_her.Run(small("ours-paired", checkpoint_every=100), tmp_path)
+    with pytest.raises(SystemExit):
+        fetch_her.parse_args(["--action-l2", "1.0"])  # sac has no action penalty
