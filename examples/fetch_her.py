@@ -29,8 +29,9 @@ relabels it with (the faster buffer: two stored rows read a transition).
 ``--random-eps 0.3`` replaces 30% of the collected actions by uniform random ones (TorchRL's
 ``EGreedyModule`` after the actor: DDPG+HER's ``random_eps``). ``--algo td3`` trains TorchRL's
 ``TD3Loss`` instead, DDPG+HER's recipe: a deterministic tanh actor, Gaussian exploration noise
-(``--noise``, ``AdditiveGaussianModule``) and ``--action-l2``, a penalty on large actions. SIGTERM or Ctrl-C stops a run after
-the episode under way, with a checkpoint when ``--checkpoint-every`` is set.
+(``--noise``, ``AdditiveGaussianModule``) and ``--action-l2``, a penalty on large actions.
+SIGTERM or Ctrl-C stops a run after the episode under way, with a checkpoint when
+``--checkpoint-every`` is set.
 """
 
 from __future__ import annotations

@@ -217,16 +217,16 @@ def cmd_run(args: argparse.Namespace) -> None:
     import fetch_her
 
     DATA.mkdir(parents=True, exist_ok=True)
+    if not re.fullmatch(r"[A-Za-z0-9.-]*", args.tag):
+        sys.exit(f"fetch_compare.py: --tag {args.tag!r}: letters, digits, '.' and '-' only (it names files)")
+    if "sb3" in args.variants and (args.random_eps or args.algo != "sac"):
+        sys.exit("fetch_compare.py: --random-eps and --algo are for our agent only (the SB3 peer is its SAC)")
+    if args.algo == "sac" and args.action_l2:
+        sys.exit("fetch_compare.py: --action-l2 is for --algo td3")
+    if args.algo != "sac" and not args.tag:
+        sys.exit("fetch_compare.py: --algo td3 needs a --tag (its runs and results are named by it)")
     for seed in args.seeds:
         for variant in args.variants:
-            if not re.fullmatch(r"[A-Za-z0-9.-]*", args.tag):
-                sys.exit(f"fetch_compare.py: --tag {args.tag!r}: letters, digits, '.' and '-' only (it names files)")
-            if variant == "sb3" and (args.random_eps or args.algo != "sac"):
-                sys.exit("fetch_compare.py: --random-eps and --algo are for our agent only (the SB3 peer is its SAC)")
-            if args.algo == "sac" and args.action_l2:
-                sys.exit("fetch_compare.py: --action-l2 is for --algo td3")
-            if args.algo != "sac" and not args.tag:
-                sys.exit("fetch_compare.py: --algo td3 needs a --tag (its runs and results are named by it)")
             path = result_path(args.env, run_name(variant, args.random_eps, args.tag), seed)
             if path.exists() and json.loads(path.read_text())["history"][-1]["steps"] >= args.steps:
                 print(f"{path.name}: done, skipped", flush=True)
@@ -285,7 +285,7 @@ def cmd_report(args: argparse.Namespace) -> None:
         runs = load(env)
         if not runs:
             continue
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4.6))
         for i, (variant, records) in enumerate(runs.items()):
             color = f"C{i}"
             for j, rec in enumerate(records):
@@ -308,9 +308,11 @@ def cmd_report(args: argparse.Namespace) -> None:
             ax.set_ylabel("success rate")
             ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=8, loc="center right")
-        fig.suptitle(f"{env}: SAC + HER, one line per seed (1 torch thread, shared 2-core CPU)")
-        fig.tight_layout()
+        # below both panels: long run names would cover the curves inside one
+        rows = -(-len(runs) // 2)
+        fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=2, fontsize=8, frameon=False)
+        fig.suptitle(f"{env}: hindsight relabelling, one line per seed (1 torch thread, shared 2-core CPU)")
+        fig.tight_layout(rect=(0, 0.045 * rows + 0.01, 1, 1))
         FIGURES.mkdir(parents=True, exist_ok=True)
         name = FIGURES / f"fetch_{env.split('-')[0].removeprefix('Fetch').lower()}.png"
         fig.savefig(name, dpi=110)

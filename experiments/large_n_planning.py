@@ -75,7 +75,7 @@ def search_summary(plans: list[dict], pairs: int) -> dict:
 
 
 def search(policy, starts, goals, bounds, max_steps: int, beam: int, plans: list[dict] | None = None,
-           on_plan=None) -> dict:
+           on_plan=None) -> list[dict]:
     """Search the pairs one at a time, after the ``plans`` already made (a resumed run: those
     pairs are skipped); ``on_plan(plans)`` after each, so a stopped run keeps them."""
     plans = [] if plans is None else list(plans)
@@ -238,9 +238,9 @@ def main() -> None:
             if args.out:
                 _write_rows(args.out, [*done, row])
 
+        # measure() writes the row after the policy alone and after every plan, the last one included
         rows.append(measure(args.checkpoint, n, args.goals, args.search_goals, args.beam, args.start, args.seed,
                             previous=previous, on_row=write))
-        write(rows[-1], tuple(rows[:-1]))
         print(f"{n} modules done: {json.dumps({k: v for k, v in rows[-1].items() if k != 'search_plans'})}", flush=True)
     print(table(rows))
     target = args.figure or (args.out.with_suffix(".png") if args.out else None)

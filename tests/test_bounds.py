@@ -11,9 +11,10 @@ from msrs_torchrl import lattice
 from msrs_torchrl.evaluation.pairs import draw_pairs
 from msrs_torchrl.planning import moves_lower_bound, shortest_path_length
 from msrs_torchrl.planning.bounds import (
+    _MAX_ENTRIES,
     _assignment_costs,
+    _cost_matrices,
     _relaxed_costs,
-    _relaxed_costs_direct,
     module_moves_needed,
 )
 
@@ -67,6 +68,15 @@ def test_pruned_shift_search_equals_the_whole_box_past_the_dynamic_programme(n, 
     box = torch.tensor(list(itertools.product(range(-reach, reach + 1), repeat=3)))
     brute = _assignment_costs(starts, goals, centre[:, None, :] + box[None]).amin(1).round().long()
     assert torch.equal(moves_lower_bound(starts, goals), brute)
+
+
+def _relaxed_costs_direct(starts, goals, shifts):
+    """The relaxation by its definition: each module's cheapest goal cell in the full cost
+    matrices, summed, ``T n^2`` entries a pair."""
+    P, n, _ = starts.shape
+    step = max(1, _MAX_ENTRIES // max(1, P * n * n))
+    return torch.cat([_cost_matrices(starts, goals, shifts[:, t:t + step]).amin(-1).sum(-1)
+                      for t in range(0, shifts.shape[1], step)], 1)
 
 
 @pytest.mark.parametrize("n, start", [(4, "line"), (9, "random"), (20, "random"), (50, "line")])

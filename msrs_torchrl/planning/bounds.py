@@ -47,18 +47,10 @@ def _cost_matrices(starts: torch.Tensor, goals: torch.Tensor, shifts: torch.Tens
     return cost
 
 
-def _relaxed_costs_direct(starts: torch.Tensor, goals: torch.Tensor, shifts: torch.Tensor) -> torch.Tensor:
-    """:func:`_relaxed_costs` from the full cost matrices, ``T n^2`` entries a pair (the
-    reference the distance-field version is tested against)."""
-    P, n, _ = starts.shape
-    step = max(1, _MAX_ENTRIES // max(1, P * n * n))
-    return torch.cat([_cost_matrices(starts, goals, shifts[:, t:t + step]).amin(-1).sum(-1)
-                      for t in range(0, shifts.shape[1], step)], 1)
-
-
 def _relaxed_costs(starts: torch.Tensor, goals: torch.Tensor, shifts: torch.Tensor) -> torch.Tensor:
     """``(P, T)``: each module's cheapest goal cell, summed (no one-to-one assignment): a lower
-    bound on :func:`_assignment_costs` that needs no assignment solver.
+    bound on :func:`_assignment_costs` that needs no assignment solver (tests/test_bounds.py
+    checks it against the full cost matrices' row minima).
 
     Module i's cheapest cell under shift t is the goal's distance field at ``s_i - t``, so the
     field is computed once on the box those points span and read ``T n`` times, instead of

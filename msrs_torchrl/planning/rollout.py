@@ -34,7 +34,7 @@ def loop_free_actions(
     rows where all of those lead back get every action's (the same answer, at a fraction of
     the cost: the full check builds ``A`` successors and ``A T`` comparisons a row).
     """
-    count, actions = mask.shape
+    actions = mask.shape[-1]
     scores = log_probs.masked_fill(~mask, -torch.inf)
     k = min(candidates, actions)
     # stable: among equal scores the lower index first, so the first fresh one is argmax's pick
