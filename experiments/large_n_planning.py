@@ -25,6 +25,8 @@ figure of plan length and time per plan against n. A long measurement (100 searc
 modules take about two hours) goes on after a stop with the same command and ``--resume``: the
 rows of ``--out`` made with the same settings keep their results, and only the pairs not yet
 searched are searched (a larger ``--search-goals`` adds pairs to a finished row).
+``--retry-depth D`` then searches the pairs that found no plan within the horizon once more, up
+to ``D`` moves (their records get ``max_depth``; the summary counts them as ``found_deeper``).
 """
 
 from __future__ import annotations
@@ -71,7 +73,8 @@ def search_summary(plans: list[dict], pairs: int) -> dict:
     return {"success": len(moves) / done, "pairs": done, "pairs_to_search": pairs, "moves_mean": _mean(moves),
             "moves_over_bound": _mean(ratios), "s_median": statistics.median(times), "s_max": max(times),
             "s_mean": statistics.fmean(times), "s_p90": statistics.quantiles(times, n=10)[-1] if done > 1 else times[0],
-            "within_1_1_of_bound": sum(r <= 1.1 for r in ratios) / done}
+            "within_1_1_of_bound": sum(r <= 1.1 for r in ratios) / done,
+            "found_deeper": sum(p.get("max_depth") is not None and p["moves"] is not None for p in plans)}
 
 
 def search(policy, starts, goals, bounds, max_steps: int, beam: int, plans: list[dict] | None = None,
@@ -84,13 +87,7 @@ def search(policy, starts, goals, bounds, max_steps: int, beam: int, plans: list
                  disable=len(starts) < 10)
     for start, goal, bound in pairs:
         began = time.perf_counter()
-        plan = None
-        for width in (beam, 4 * beam):
-            try:
-                plan = policy_search(policy, start, goal, beam_width=width, max_depth=max_steps)
-                break
-            except PathNotFoundError:
-                continue
+        plan = search_pair(policy, start, goal, beam, max_steps)
         plans.append({"moves": None if plan is None else len(plan), "bound": int(bound),
                       "s": time.perf_counter() - began})
         if on_plan is not None:
@@ -98,8 +95,36 @@ def search(policy, starts, goals, bounds, max_steps: int, beam: int, plans: list
     return plans
 
 
+def search_pair(policy, start, goal, beam: int, max_depth: int) -> list[int] | None:
+    """A plan at ``beam``, else at 4 x ``beam``, else None."""
+    for width in (beam, 4 * beam):
+        try:
+            return policy_search(policy, start, goal, beam_width=width, max_depth=max_depth)
+        except PathNotFoundError:
+            continue
+    return None
+
+
+def retry_deeper(policy, starts, goals, plans: list[dict], beam: int, depth: int, on_plan=None) -> list[dict]:
+    """Search again, up to ``depth`` moves, the pairs of ``plans`` that found none within a
+    shorter depth; a plan found so is marked with its ``max_depth`` and its time includes the
+    failed search's."""
+    for i, record in enumerate(plans):
+        if record["moves"] is not None or record.get("max_depth", 0) >= depth:
+            continue
+        began = time.perf_counter()
+        plan = search_pair(policy, starts[i], goals[i], beam, depth)
+        record.update(moves=None if plan is None else len(plan), max_depth=depth,
+                      s=record["s"] + time.perf_counter() - began)
+        print(f"pair {i + 1}: {'no plan' if plan is None else f'{len(plan)} moves'} within {depth} moves, "
+              f"{record['s']:.0f} s in all", flush=True)
+        if on_plan is not None:
+            on_plan(plans)
+    return plans
+
+
 def measure(policy_file: Path, n: int, goals: int, search_goals: int, beam: int, start: str, seed: int,
-            previous: dict | None = None, on_row=None) -> dict:
+            previous: dict | None = None, on_row=None, retry_depth: int = 0) -> dict:
     """One row: the policy alone on ``goals`` pairs, then search on the first ``search_goals``.
     ``previous``: this row from a stopped run of the same settings: its results are kept and
     its searched pairs are not searched again. ``on_row(row)`` after every plan."""
@@ -123,7 +148,10 @@ def measure(policy_file: Path, n: int, goals: int, search_goals: int, beam: int,
 
     if k:
         done = (previous or {}).get("search_plans", [])[:k]
-        keep(search(policy, starts[:k], targets[:k], bounds[:k], max_steps, beam, plans=done, on_plan=keep))
+        plans = search(policy, starts[:k], targets[:k], bounds[:k], max_steps, beam, plans=done, on_plan=keep)
+        if retry_depth > max_steps:
+            plans = retry_deeper(policy, starts[:k], targets[:k], plans, beam, retry_depth, on_plan=keep)
+        keep(plans)
     return row
 
 
@@ -210,12 +238,14 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None, help="write the rows as JSON (after every plan)")
     parser.add_argument("--resume", action="store_true",
                         help="keep --out's rows of the same settings and search only the pairs not yet searched")
+    parser.add_argument("--retry-depth", type=int, default=0,
+                        help="search the pairs that found no plan within the horizon again, up to this many moves")
     parser.add_argument("--figure", type=Path, default=None, help="default: beside --out, .png")
     parser.add_argument("--from-json", type=existing_file, nargs="+", default=None,
                         help="measure nothing: the table and the figure of the rows in these files (earlier --out)")
     args = parser.parse_args()
-    if min(args.modules) < 2 or args.goals < 1 or args.search_goals < 0 or args.beam < 1:
-        parser.error("need --modules >= 2, --goals >= 1, --search-goals >= 0 and --beam >= 1")
+    if min(args.modules) < 2 or args.goals < 1 or args.search_goals < 0 or args.beam < 1 or args.retry_depth < 0:
+        parser.error("need --modules >= 2, --goals >= 1, --search-goals >= 0, --beam >= 1 and --retry-depth >= 0")
     if args.resume and args.out is None:
         parser.error("--resume needs --out (the file to go on from)")
     torch.set_num_threads(args.threads)
@@ -240,7 +270,7 @@ def main() -> None:
 
         # measure() writes the row after the policy alone and after every plan, the last one included
         rows.append(measure(args.checkpoint, n, args.goals, args.search_goals, args.beam, args.start, args.seed,
-                            previous=previous, on_row=write))
+                            previous=previous, on_row=write, retry_depth=args.retry_depth))
         print(f"{n} modules done: {json.dumps({k: v for k, v in rows[-1].items() if k != 'search_plans'})}", flush=True)
     print(table(rows))
     target = args.figure or (args.out.with_suffix(".png") if args.out else None)

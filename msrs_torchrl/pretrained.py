@@ -55,8 +55,9 @@ class PretrainedModel:
     ``file``: its name in ``pretrained/``; ``kind``: ``mlp`` (sizes depend on n: runs at its
     own n only) or ``factorised`` (weights independent of n: runs at any n); ``trained_n``:
     the module count of its last training stage; ``stages``: every module count it was trained
-    at, in order; ``training``: ``paper`` (line starts, growth goals) or ``general`` (half of
-    the starts and goals the paper's way, half random starts / uniform goals); ``seed``: its
+    at, in order; ``training``: ``paper`` (line starts, growth goals), ``general`` (half of
+    the starts and goals the paper's way, half random starts / uniform goals) or ``mixed``
+    (growth goals from line and random starts, half each); ``seed``: its
     training seed; ``validated``: per protocol, the module counts it was measured at;
     ``best``: per protocol, the module counts for which it is the registry's choice.
     """
@@ -107,7 +108,10 @@ MODELS: tuple[PretrainedModel, ...] = (
     _model("factorised14_paper.pt", "factorised", (4, 6, 8, 10, 14), "paper", 0,
            {"paper": (14,)}, {"paper": (14,)}),
     _model("factorised20_paper.pt", "factorised", (4, 6, 8, 10, 14, 20), "paper", 0,
-           {"paper": (4, 6, 8, 10, 14, 20, 30, 50)}, {"paper": (20,)}),
+           {"paper": (4, 6, 8, 10, 14, 20, 30, 50)}),
+    # factorised20_paper.pt's actor distilled from its own policy search (experiments/distill_search.py)
+    _model("factorised20_mixed.pt", "factorised", (4, 6, 8, 10, 14, 20), "mixed", 0,
+           {"paper": (20,)}, {"paper": (20,)}),
 )
 
 

@@ -56,3 +56,26 @@ def test_a_damaged_out_file_is_not_resumed_from(tmp_path):
     out.write_text("[{\"modules\": 4, ")  # cut off mid-write by an older version
     assert lnp._previous_row(out, 4, {key: None for key in lnp.SAME_RUN}) is None
     assert lnp._previous_row(tmp_path / "missing.json", 4, {}) is None
+
+
+def test_retry_deeper_searches_only_the_pairs_without_a_plan_and_marks_them(monkeypatch):
+    lnp = _script()
+    starts, goals = lnp.draw_pairs(4, 3, torch.Generator().manual_seed(5), start="line")
+    # as if the last two had found nothing within a shorter horizon
+    plans = [{"moves": 3, "bound": 3, "s": 1.0}, {"moves": None, "bound": 4, "s": 2.0},
+             {"moves": None, "bound": 4, "s": 3.0}]
+    depths = []
+    search = lnp.policy_search
+    monkeypatch.setattr(lnp, "policy_search", lambda *a, **k: depths.append(k["max_depth"]) or search(*a, **k))
+    policy = lnp.load_policy(CHECKPOINT, num_modules=4)
+    seen = []
+    out = lnp.retry_deeper(policy, starts, goals, plans, beam=4, depth=16, on_plan=lambda p: seen.append(len(p)))
+    assert depths == [16, 16]  # the two pairs without a plan, once each (beam 4 finds them)
+    assert out[0] == {"moves": 3, "bound": 3, "s": 1.0}  # a found plan is kept as it was
+    for record, before in zip(out[1:], (2.0, 3.0), strict=True):
+        assert record["moves"] is not None and record["max_depth"] == 16 and record["s"] > before
+    assert seen == [3, 3]
+    assert lnp.search_summary(out, 3)["found_deeper"] == 2
+    depths.clear()
+    lnp.retry_deeper(policy, starts, goals, out, beam=4, depth=16)
+    assert depths == []  # nothing left to retry at that depth

@@ -133,3 +133,20 @@ def test_pretrained_twenty_module_policy():
     assert policy.num_modules == 20 and policy.config["env"]["max_steps"] == 160
     _, result = from_the_line(policy, 20, 30, 160, "sampled", seed=5)
     assert result.success_rate >= 0.60
+
+
+def test_pretrained_twenty_module_distilled_policy():
+    """pretrained/factorised20_mixed.pt (factorised20_paper.pt distilled from its own policy
+    search, line and random starts; experiments/distill_search.py): measured 93.6% loop-free on
+    500 line -> growth goals (docs/large-n.md); these 40 seeded goals give 95.0%, and 95.0% from
+    40 random starts (factorised20_paper.pt: 92.5% and 82.5%). Loop-free greedy is
+    deterministic, so the floors guard against a regression, not against noise."""
+    from msrs_torchrl.evaluation import draw_pairs
+
+    torch.set_num_threads(1)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised20_mixed.pt")
+    assert policy.num_modules == 20 and policy.config["env"]["start"] == "mixed"
+    _, result = from_the_line(policy, 20, 40, 160, "loop_free", seed=5)
+    assert result.success_rate >= 0.85
+    starts, goals = draw_pairs(20, 40, torch.Generator().manual_seed(123), start="random")
+    assert msrs_torchrl.run_episodes(policy, starts, goals, 160, mode="loop_free", seed=5).success_rate >= 0.85

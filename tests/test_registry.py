@@ -35,7 +35,7 @@ EXPECTED = {
     ("paper", 9): "factorised8_paper.pt",
     ("paper", 10): "factorised10_paper.pt",
     ("paper", 14): "factorised14_paper.pt",
-    ("paper", 20): "factorised20_paper.pt",
+    ("paper", 20): "factorised20_mixed.pt",
     ("general", 4): "mlp4_general.pt",
     ("general", 6): "factorised6_general.pt",
     ("general", 8): "factorised6_general.pt",
@@ -55,7 +55,8 @@ def test_each_row_is_true_to_its_file(model):
     assert int(cfg["env"]["num_modules"]) == model.trained_n == model.stages[-1]
     assert cfg["network"].get("kind", "mlp") == model.kind
     assert int(cfg["seed"]) == model.seed
-    trained_on = "paper" if (cfg["env"]["start"], cfg["env"]["goal_sampler"]) == ("line", "growth") else "general"
+    trained_on = {("line", "growth"): "paper", ("mixed", "growth"): "mixed"}.get(
+        (cfg["env"]["start"], cfg["env"]["goal_sampler"]), "general")
     assert trained_on == model.training
     # The name says what the file is: kind, the module count of its last stage, its training.
     assert model.file == f"{model.kind}{model.trained_n}_{model.training}.pt"

@@ -1,0 +1,258 @@
+"""Expert iteration at one module count: the policy search's plans distilled into the policy alone.
+
+    python experiments/distill_search.py --modules 20 --checkpoint pretrained/factorised20_paper.pt \
+        --out runs/distill20 --rounds 6 --pairs 200 --time-limit-min 90
+    python experiments/distill_search.py --out runs/distill20 --resume    # goes on after a stop
+
+The policy search (beam search guided by the policy) solves every line and random start at 20
+modules within 1.1-1.7 x the lower bound, where the policy alone solves 84-91% and 56-76%; SAC
+fine-tuning did not close that gap (docs/large-n.md). This closes it by imitation, DAgger-style
+(Ross et al. 2011): each round
+
+1. draws ``--pairs`` fresh (start, goal) pairs, half from the line and half from random grown
+   shapes (growth goals), and lets the *current* policy play each for a random number of steps
+   (0 to half the horizon; none in the first round), so the states it is taught from are
+   the ones it reaches itself;
+2. plans from there with the policy search guided by the current policy (``--beam``, then 4x
+   where that finds nothing), labels every state on each plan with its planned move, and adds
+   them to the dataset of all rounds;
+3. trains the actor by behaviour cloning (the masked actor's cross-entropy on the labelled
+   moves; ``--epochs`` passes over the dataset, Adam at ``--lr``);
+4. measures the policy alone, sampled and loop-free, on fixed held-out pairs (``--eval-pairs``
+   of each start, ``--eval-seed``: the same pairs whatever ``--seed``) at the horizon
+   ``default_max_steps(n)``.
+
+``--out`` keeps ``policy.pt`` (a policy file: ``load_policy``, ``plan.py``, ``evaluate.py`` and
+``experiments/large_n_planning.py`` read it) after every round, ``best.pt`` (the round with the
+highest mean of the four held-out rates), ``dataset.pt``, ``optimizer.pt`` and ``history.json``;
+all written atomically, so a stop loses at most the round under way, and ``--resume`` goes on
+from them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tqdm import tqdm
+
+from msrs_torchrl import lattice
+from msrs_torchrl.checkpoint import (
+    CHECKPOINT_FORMAT,
+    atomic_save,
+    load_checkpoint,
+    policy_from_state,
+)
+from msrs_torchrl.config.cli import existing_file
+from msrs_torchrl.envs import MSRSEnv, default_max_steps
+from msrs_torchrl.evaluation import draw_pairs, run_episodes
+from msrs_torchrl.networks import actor_network
+from msrs_torchrl.planning import policy_search_batch
+from msrs_torchrl.training import behaviour_cloning_loss
+
+STARTS = ("line", "random")
+
+
+def draw_mixed(n: int, count: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """``count`` pairs, the first half from the line, the rest from random grown shapes."""
+    half = count // 2
+    parts = [draw_pairs(n, k, generator, start=start) for k, start in ((half, "line"), (count - half, "random")) if k]
+    return torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
+
+
+@torch.no_grad()
+def handover_states(policy, starts, goals, max_steps: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Let ``policy`` play (sampled) from each start for a random 0 to ``max_steps`` steps;
+    the configurations where it stops, with their goals, dropping the pairs it solved."""
+    count, n = starts.shape[0], starts.shape[1]
+    stop_at = torch.randint(0, max_steps + 1, (count,), generator=generator)
+    env = MSRSEnv(num_modules=n, batch_size=(count,), max_steps=max_steps + 1, seed=int(stop_at.sum()))
+    td = env.reset(TensorDict({"positions": starts, "desired_goal": goals}, batch_size=[count]))
+    kept = starts.clone()
+    solved = torch.zeros(count, dtype=torch.bool)
+    with set_exploration_type(ExplorationType.RANDOM):
+        for t in range(int(stop_at.max())):
+            moving = (t < stop_at) & ~solved
+            action = torch.where(moving, policy(td.clone())["action"], lattice.noop_action(n))
+            td = env.step(td.set("action", action))["next"]
+            kept[moving] = td["positions"][moving]
+            solved |= moving & td["terminated"].squeeze(-1)
+    return kept[~solved], goals[~solved]
+
+
+def labelled_plans(guide, starts, goals, beam: int, max_depth: int) -> tuple[TensorDict, int]:
+    """Every state of the guide's searched plans with its planned move (``positions``,
+    ``desired_goal``, ``action_mask``, ``action``), and how many pairs found no plan (at
+    ``beam``, then 4 x ``beam``)."""
+    plans = policy_search_batch(guide, starts, goals, beam_width=beam, max_depth=max_depth)
+    missing = [i for i, plan in enumerate(plans) if plan is None]
+    if missing:
+        wider = policy_search_batch(guide, starts[missing], goals[missing], beam_width=4 * beam, max_depth=max_depth)
+        for i, plan in zip(missing, wider, strict=True):
+            plans[i] = plan
+    rows = {"positions": [], "desired_goal": [], "action": []}
+    for start, goal, plan in zip(starts, goals, plans, strict=True):
+        if not plan:
+            continue
+        state = start  # each state depends on the one before: one plan at a time
+        for action in plan:
+            rows["positions"].append(state)
+            state = lattice.apply_actions(state, torch.tensor(action))
+        rows["desired_goal"].append(goal.expand(len(plan), -1, -1))
+        rows["action"].append(torch.as_tensor(plan, dtype=torch.int64))
+    if not rows["action"]:
+        return TensorDict({}, batch_size=[0]), len(plans)
+    positions = torch.stack(rows["positions"])
+    data = TensorDict({
+        "positions": positions, "action_mask": lattice.valid_action_mask(positions),  # all states in one call
+        "desired_goal": torch.cat(rows["desired_goal"]), "action": torch.cat(rows["action"]),
+    }, batch_size=[len(rows["positions"])])
+    return data, sum(plan is None for plan in plans)
+
+
+def clone_epochs(actor, optimizer, data: TensorDict, epochs: int, batch_size: int, generator: torch.Generator) -> float:
+    """``epochs`` shuffled passes of behaviour cloning over ``data``; the last pass's mean loss."""
+    network = actor_network(actor).train()
+    losses = []
+    for _ in range(epochs):
+        losses = []
+        order = torch.randperm(data.shape[0], generator=generator)
+        for begin in range(0, len(order), batch_size):
+            batch = data[order[begin:begin + batch_size]]
+            loss = behaviour_cloning_loss(actor, batch)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            losses.append(float(loss.detach()))
+    network.eval()
+    return sum(losses) / max(len(losses), 1)
+
+
+def held_out(policy, eval_pairs: dict, max_steps: int, seed: int) -> dict:
+    """The policy alone on the held-out pairs: success per start and mode."""
+    out = {}
+    for start, (starts, goals) in eval_pairs.items():
+        for mode in ("sampled", "loop_free"):
+            out[f"{start}_{mode}"] = run_episodes(policy, starts, goals, max_steps, mode=mode, seed=seed).success_rate
+    return out
+
+
+def distilled_config(config: dict, args: argparse.Namespace) -> dict:
+    """The starting policy's config, saying what this run trained on: line and random starts
+    (``env.start: mixed``) at ``--modules``, and the distillation's settings (``distill``)."""
+    config = copy.deepcopy(config)
+    if "distill" not in config:  # a resumed run's policy file says it already
+        config["distill"] = {"from": str(args.checkpoint), "pairs": args.pairs, "beam": args.beam,
+                             "epochs": args.epochs, "lr": args.lr, "batch_size": args.batch_size, "seed": args.seed}
+    config["env"].update(num_modules=args.modules, start="mixed", goal_sampler="growth",
+                         max_steps=default_max_steps(args.modules))
+    config["seed"] = args.seed
+    return config
+
+
+def _policy_file(state: dict, actor, rounds: int) -> dict:
+    """A policy file of ``actor`` after ``rounds`` rounds."""
+    config = copy.deepcopy(state["config"])
+    config["distill"]["rounds"] = rounds
+    return {"format": CHECKPOINT_FORMAT, "config": config,
+            "actor": {k: v.detach().cpu().clone() for k, v in actor_network(actor).state_dict().items()}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--modules", type=int, default=20)
+    parser.add_argument("--checkpoint", type=existing_file, default=Path("pretrained/factorised20_paper.pt"),
+                        help="the policy to start from (a factorised policy file or training checkpoint)")
+    parser.add_argument("--out", type=Path, required=True, help="folder for policy.pt, best.pt, dataset.pt, history.json")
+    parser.add_argument("--rounds", type=int, default=6)
+    parser.add_argument("--pairs", type=int, default=200, help="fresh pairs planned per round (half line, half random)")
+    parser.add_argument("--beam", type=int, default=64)
+    parser.add_argument("--epochs", type=int, default=3, help="passes over the whole dataset per round")
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--lr", type=float, default=1e-4)
+    parser.add_argument("--eval-pairs", type=int, default=100, help="held-out pairs of each start")
+    parser.add_argument("--seed", type=int, default=0, help="seeds the training pairs, hand-overs and batches")
+    parser.add_argument("--eval-seed", type=int, default=10_000, help="seeds the held-out pairs (the same for every --seed)")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--time-limit-min", type=float, default=0, help="no new round after this many minutes (0: none)")
+    parser.add_argument("--resume", action="store_true", help="go on from --out's policy.pt, dataset.pt and history.json")
+    args = parser.parse_args(argv)
+    if args.modules < 2 or min(args.rounds, args.pairs, args.beam, args.epochs, args.batch_size, args.eval_pairs) < 1 or args.lr <= 0:
+        parser.error("need --modules >= 2, --lr > 0 and --rounds, --pairs, --beam, --epochs, --batch-size, --eval-pairs >= 1")
+    torch.set_num_threads(args.threads)
+    n, horizon = args.modules, default_max_steps(args.modules)
+    files = {name: args.out / f"{name}.pt" for name in ("policy", "best", "dataset", "optimizer")}
+    history_file = args.out / "history.json"
+    if args.resume:
+        missing = [str(p) for p in (files["policy"], files["dataset"], history_file) if not p.is_file()]
+        if missing:
+            parser.exit(2, f"distill_search.py: error: --resume: {', '.join(missing)} missing; start without --resume\n")
+        state = load_checkpoint(files["policy"])
+        data = torch.load(files["dataset"], weights_only=False)
+        history = json.loads(history_file.read_text())
+    else:
+        if history_file.exists():
+            parser.exit(2, f"distill_search.py: error: {args.out} holds a run already; --resume it or pick another --out\n")
+        state = load_checkpoint(args.checkpoint)
+        data, history = None, {"args": {k: str(v) for k, v in vars(args).items()}, "rounds": []}
+    actor = policy_from_state(state, args.checkpoint, num_modules=n)
+    state = {**state, "config": distilled_config(state["config"], args)}
+    optimizer = torch.optim.Adam(actor_network(actor).parameters(), lr=args.lr)
+    if args.resume and files["optimizer"].is_file():
+        optimizer.load_state_dict(torch.load(files["optimizer"], weights_only=False))
+    torch.manual_seed(args.seed)  # the hand-overs' sampled actions (run_episodes reseeds for its own)
+    eval_pairs = {s: draw_pairs(n, args.eval_pairs, torch.Generator().manual_seed(args.eval_seed), start=s) for s in STARTS}
+    args.out.mkdir(parents=True, exist_ok=True)
+    began = time.perf_counter()
+    if not history["rounds"]:  # round 0: the starting policy, measured the same way
+        history["rounds"].append({"round": 0, "frames": 0, **held_out(actor, eval_pairs, horizon, args.seed)})
+        print(json.dumps(history["rounds"][-1]), flush=True)
+        for name in ("policy", "best"):
+            atomic_save(_policy_file(state, actor, 0), files[name])
+        atomic_save(data, files["dataset"])
+        atomic_save_text(history_file, json.dumps(history, indent=1) + "\n")
+    for r in tqdm(range(len(history["rounds"]), args.rounds + 1), desc="rounds", unit="round", file=sys.stdout):
+        if args.time_limit_min and time.perf_counter() - began > 60 * args.time_limit_min:
+            print(f"time limit: stopping before round {r}", flush=True)
+            break
+        t0 = time.perf_counter()
+        gen = torch.Generator().manual_seed(args.seed * 1000 + r)
+        starts, goals = draw_mixed(n, args.pairs, gen)
+        if r > 1:  # from where the current policy gets to (round 1: the expert's own states)
+            starts, goals = handover_states(actor, starts, goals, horizon // 2, gen)
+        guide = copy.deepcopy(actor).eval()
+        new, failed = labelled_plans(guide, starts, goals, args.beam, horizon)
+        data = new if data is None else torch.cat([data, new])
+        planned = time.perf_counter() - t0
+        loss = clone_epochs(actor, optimizer, data, args.epochs, args.batch_size, gen)
+        row = {"round": r, "pairs_planned": int(starts.shape[0]), "no_plan": failed, "new_frames": int(new.shape[0]),
+               "frames": int(data.shape[0]), "bc_loss": loss, "plan_s": planned,
+               "train_s": time.perf_counter() - t0 - planned, **held_out(actor, eval_pairs, horizon, args.seed)}
+        row["round_s"] = time.perf_counter() - t0
+        history["rounds"].append(row)
+        atomic_save(_policy_file(state, actor, r), files["policy"])
+        atomic_save(data, files["dataset"])
+        atomic_save(optimizer.state_dict(), files["optimizer"])
+        score = [sum(v for k, v in x.items() if k.endswith(("_sampled", "_loop_free"))) for x in history["rounds"]]
+        if score[-1] >= max(score):
+            atomic_save(_policy_file(state, actor, r), files["best"])
+        atomic_save_text(history_file, json.dumps(history, indent=1) + "\n")
+        print(json.dumps(row), flush=True)
+    return 0
+
+
+def atomic_save_text(path: Path, text: str) -> None:
+    partial = path.with_suffix(path.suffix + ".partial")
+    partial.write_text(text)
+    partial.replace(path)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,92 @@
+"""``experiments/distill_search.py``: searched plans labelled move by move, behaviour cloning
+on them, DAgger-style hand-over states, and a run that resumes after a stop."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from msrs_torchrl import lattice
+from msrs_torchrl.checkpoint import load_policy
+
+ROOT = Path(__file__).resolve().parents[1]
+CHECKPOINT = ROOT / "pretrained" / "factorised4_paper.pt"
+torch.set_num_threads(1)
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("distill_search", ROOT / "experiments" / "distill_search.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_labelled_plans_are_the_searched_moves_state_by_state():
+    ds = _script()
+    policy = load_policy(CHECKPOINT, num_modules=5)
+    starts, goals = ds.draw_mixed(5, 6, torch.Generator().manual_seed(1))
+    assert (starts[:3] == lattice.line_configuration(5)).all() and not (starts[3:] == starts[0]).all()
+    data, failed = ds.labelled_plans(policy, starts, goals, beam=8, max_depth=40)
+    assert failed == 0 and data.shape[0] > 0
+    assert (data["action_mask"] == lattice.valid_action_mask(data["positions"])).all()
+    assert data["action_mask"].gather(1, data["action"][:, None]).all()  # every labelled move is allowed
+    after = lattice.apply_actions(data["positions"], data["action"])
+    same_plan = (data["desired_goal"][1:] == data["desired_goal"][:-1]).flatten(1).all(1)
+    follows = (after[:-1] == data["positions"][1:]).flatten(1).all(1)
+    arrives = lattice.matches_goal(after, data["desired_goal"])
+    # within a plan each move leads to the next state; a plan ends at its goal
+    assert (follows | arrives[:-1]).all() and arrives[-1]
+    assert int(arrives.sum()) == 6 and (follows[same_plan] | arrives[:-1][same_plan]).all()
+
+
+def test_handover_states_are_valid_configurations_the_policy_reached():
+    ds = _script()
+    policy = load_policy(CHECKPOINT, num_modules=6)
+    starts, goals = ds.draw_mixed(6, 10, torch.Generator().manual_seed(2))
+    states, kept_goals = ds.handover_states(policy, starts, goals, 8, torch.Generator().manual_seed(3))
+    assert states.shape[0] == kept_goals.shape[0] <= 10
+    lattice.validate_configurations(states, 6, "states", require_module0_at_origin=True)  # raises if not
+    assert not lattice.matches_goal(states, kept_goals).any()  # the solved pairs are dropped
+    assert not (states == starts[: states.shape[0]]).flatten(1).all(1).all()  # it moved
+
+
+def test_behaviour_cloning_raises_the_likelihood_of_the_searched_moves():
+    ds = _script()
+    actor = load_policy(CHECKPOINT, num_modules=5)
+    starts, goals = ds.draw_mixed(5, 8, torch.Generator().manual_seed(4))
+    data, _ = ds.labelled_plans(actor, starts, goals, beam=8, max_depth=40)
+    optimizer = torch.optim.Adam(ds.actor_network(actor).parameters(), lr=1e-3)
+    first = ds.clone_epochs(actor, optimizer, data, 1, 16, torch.Generator().manual_seed(0))
+    later = ds.clone_epochs(actor, optimizer, data, 5, 16, torch.Generator().manual_seed(0))
+    assert later < 0.8 * first
+
+
+def test_a_run_writes_a_policy_file_and_resumes(tmp_path, capsys):
+    ds = _script()
+    out = tmp_path / "run"
+    args = ["--modules", "4", "--checkpoint", str(CHECKPOINT), "--out", str(out), "--pairs", "6",
+            "--eval-pairs", "4", "--epochs", "1", "--beam", "8"]
+    assert ds.main([*args, "--rounds", "2"]) == 0
+    history = json.loads((out / "history.json").read_text())
+    assert [r["round"] for r in history["rounds"]] == [0, 1, 2]
+    frames = history["rounds"][-1]["frames"]
+    assert frames == torch.load(out / "dataset.pt", weights_only=False).shape[0] > 0
+    assert (out / "optimizer.pt").is_file()  # a resume goes on with Adam's moments
+    for name in ("policy.pt", "best.pt"):
+        load_policy(out / name, num_modules=7)  # a policy file, served at any module count
+    with pytest.raises(SystemExit) as stop:  # the run is there: not started again over it
+        ds.main([*args, "--rounds", "2"])
+    assert stop.value.code == 2 and "--resume" in capsys.readouterr().err
+    assert ds.main([*args, "--rounds", "3", "--resume"]) == 0
+    history = json.loads((out / "history.json").read_text())
+    assert [r["round"] for r in history["rounds"]] == [0, 1, 2, 3] and history["rounds"][-1]["frames"] > frames
+    config = load_policy(out / "policy.pt").config  # says what it was trained on, and how
+    assert config["env"]["start"] == "mixed" and config["env"]["num_modules"] == 4
+    assert config["distill"]["rounds"] == 3 and config["distill"]["from"] == str(CHECKPOINT)
+    with pytest.raises(SystemExit) as stop:
+        ds.main([*args, "--out", str(tmp_path / "none"), "--resume"])
+    assert stop.value.code == 2 and "missing" in capsys.readouterr().err
