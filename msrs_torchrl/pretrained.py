@@ -111,7 +111,7 @@ MODELS: tuple[PretrainedModel, ...] = (
            {"paper": (4, 6, 8, 10, 14, 20, 30, 50)}),
     # factorised20_paper.pt's actor distilled from its own policy search (experiments/distill_search.py)
     _model("factorised20_mixed.pt", "factorised", (4, 6, 8, 10, 14, 20), "mixed", 0,
-           {"paper": (20,)}, {"paper": (20,)}),
+           {"paper": (20, 50)}, {"paper": (20,)}),
 )
 
 
