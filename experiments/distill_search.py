@@ -54,8 +54,7 @@ from msrs_torchrl.config.cli import existing_file
 from msrs_torchrl.envs import MSRSEnv, default_max_steps
 from msrs_torchrl.evaluation import draw_pairs, run_episodes
 from msrs_torchrl.networks import actor_network
-from msrs_torchrl.planning import policy_search_batch
-from msrs_torchrl.training import behaviour_cloning_loss
+from msrs_torchrl.training.demonstrations import behaviour_cloning_loss, search_planner
 
 STARTS = ("line", "random")
 
@@ -73,14 +72,14 @@ def handover_states(policy, starts, goals, max_steps: int, generator: torch.Gene
     the configurations where it stops, with their goals, dropping the pairs it solved."""
     count, n = starts.shape[0], starts.shape[1]
     stop_at = torch.randint(0, max_steps + 1, (count,), generator=generator)
-    env = MSRSEnv(num_modules=n, batch_size=(count,), max_steps=max_steps + 1, seed=int(stop_at.sum()))
+    env = MSRSEnv(num_modules=n, batch_size=(count,), max_steps=max_steps + 1)  # given pairs: it draws none
     td = env.reset(TensorDict({"positions": starts, "desired_goal": goals}, batch_size=[count]))
     kept = starts.clone()
     solved = torch.zeros(count, dtype=torch.bool)
     with set_exploration_type(ExplorationType.RANDOM):
         for t in range(int(stop_at.max())):
             moving = (t < stop_at) & ~solved
-            action = torch.where(moving, policy(td.clone())["action"], lattice.noop_action(n))
+            action = torch.where(moving, policy(td)["action"], lattice.noop_action(n))
             td = env.step(td.set("action", action))["next"]
             kept[moving] = td["positions"][moving]
             solved |= moving & td["terminated"].squeeze(-1)
@@ -91,12 +90,8 @@ def labelled_plans(guide, starts, goals, beam: int, max_depth: int) -> tuple[Ten
     """Every state of the guide's searched plans with its planned move (``positions``,
     ``desired_goal``, ``action_mask``, ``action``), and how many pairs found no plan (at
     ``beam``, then 4 x ``beam``)."""
-    plans = policy_search_batch(guide, starts, goals, beam_width=beam, max_depth=max_depth)
-    missing = [i for i, plan in enumerate(plans) if plan is None]
-    if missing:
-        wider = policy_search_batch(guide, starts[missing], goals[missing], beam_width=4 * beam, max_depth=max_depth)
-        for i, plan in zip(missing, wider, strict=True):
-            plans[i] = plan
+    plans = search_planner(guide, beam, max_depth)(starts, goals)  # an empty plan: none found
+    failed = int((torch.tensor([not plan for plan in plans]) & ~lattice.matches_goal(starts, goals)).sum())
     rows = {"positions": [], "desired_goal": [], "action": []}
     for start, goal, plan in zip(starts, goals, plans, strict=True):
         if not plan:
@@ -108,13 +103,13 @@ def labelled_plans(guide, starts, goals, beam: int, max_depth: int) -> tuple[Ten
         rows["desired_goal"].append(goal.expand(len(plan), -1, -1))
         rows["action"].append(torch.as_tensor(plan, dtype=torch.int64))
     if not rows["action"]:
-        return TensorDict({}, batch_size=[0]), len(plans)
+        return TensorDict({}, batch_size=[0]), failed
     positions = torch.stack(rows["positions"])
     data = TensorDict({
         "positions": positions, "action_mask": lattice.valid_action_mask(positions),  # all states in one call
         "desired_goal": torch.cat(rows["desired_goal"]), "action": torch.cat(rows["action"]),
     }, batch_size=[len(rows["positions"])])
-    return data, sum(plan is None for plan in plans)
+    return data, failed
 
 
 def clone_epochs(actor, optimizer, data: TensorDict, epochs: int, batch_size: int, generator: torch.Generator) -> float:

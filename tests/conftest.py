@@ -44,6 +44,21 @@ def conformance_vectors() -> list[dict]:
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(scope="session")
+def load_experiment():
+    """``load(name)``: ``experiments/{name}.py`` imported as a module, for its functions."""
+    import importlib.util
+
+    def load(name: str):
+        spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module  # dataclasses look their module up by name
+        spec.loader.exec_module(module)
+        return module
+
+    return load
+
+
 @dataclass
 class ScriptResult:
     returncode: int

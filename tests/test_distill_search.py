@@ -3,7 +3,6 @@ on them, DAgger-style hand-over states, and a run that resumes after a stop."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -18,15 +17,12 @@ CHECKPOINT = ROOT / "pretrained" / "factorised4_paper.pt"
 torch.set_num_threads(1)
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location("distill_search", ROOT / "experiments" / "distill_search.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+@pytest.fixture(scope="module")
+def ds(load_experiment):
+    return load_experiment("distill_search")
 
 
-def test_labelled_plans_are_the_searched_moves_state_by_state():
-    ds = _script()
+def test_labelled_plans_are_the_searched_moves_state_by_state(ds):
     policy = load_policy(CHECKPOINT, num_modules=5)
     starts, goals = ds.draw_mixed(5, 6, torch.Generator().manual_seed(1))
     assert (starts[:3] == lattice.line_configuration(5)).all() and not (starts[3:] == starts[0]).all()
@@ -43,8 +39,7 @@ def test_labelled_plans_are_the_searched_moves_state_by_state():
     assert int(arrives.sum()) == 6 and (follows[same_plan] | arrives[:-1][same_plan]).all()
 
 
-def test_handover_states_are_valid_configurations_the_policy_reached():
-    ds = _script()
+def test_handover_states_are_valid_configurations_the_policy_reached(ds):
     policy = load_policy(CHECKPOINT, num_modules=6)
     starts, goals = ds.draw_mixed(6, 10, torch.Generator().manual_seed(2))
     states, kept_goals = ds.handover_states(policy, starts, goals, 8, torch.Generator().manual_seed(3))
@@ -54,8 +49,7 @@ def test_handover_states_are_valid_configurations_the_policy_reached():
     assert not (states == starts[: states.shape[0]]).flatten(1).all(1).all()  # it moved
 
 
-def test_behaviour_cloning_raises_the_likelihood_of_the_searched_moves():
-    ds = _script()
+def test_behaviour_cloning_raises_the_likelihood_of_the_searched_moves(ds):
     actor = load_policy(CHECKPOINT, num_modules=5)
     starts, goals = ds.draw_mixed(5, 8, torch.Generator().manual_seed(4))
     data, _ = ds.labelled_plans(actor, starts, goals, beam=8, max_depth=40)
@@ -65,8 +59,7 @@ def test_behaviour_cloning_raises_the_likelihood_of_the_searched_moves():
     assert later < 0.8 * first
 
 
-def test_a_run_writes_a_policy_file_and_resumes(tmp_path, capsys):
-    ds = _script()
+def test_a_run_writes_a_policy_file_and_resumes(ds, tmp_path, capsys):
     out = tmp_path / "run"
     args = ["--modules", "4", "--checkpoint", str(CHECKPOINT), "--out", str(out), "--pairs", "6",
             "--eval-pairs", "4", "--epochs", "1", "--beam", "8"]

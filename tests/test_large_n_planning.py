@@ -4,10 +4,10 @@ the plans already made are kept, only the rest are searched."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
+import pytest
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -15,15 +15,12 @@ CHECKPOINT = ROOT / "pretrained" / "factorised4_paper.pt"
 torch.set_num_threads(1)
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location("large_n_planning", ROOT / "experiments" / "large_n_planning.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+@pytest.fixture(scope="module")
+def lnp(load_experiment):
+    return load_experiment("large_n_planning")
 
 
-def test_a_stopped_measurement_resumes_with_the_plans_it_made(tmp_path, monkeypatch):
-    lnp = _script()
+def test_a_stopped_measurement_resumes_with_the_plans_it_made(lnp, tmp_path, monkeypatch):
     written = []
     first = lnp.measure(CHECKPOINT, 4, goals=3, search_goals=2, beam=2, start="line", seed=5,
                         on_row=lambda row: written.append(json.loads(json.dumps(row))))
@@ -50,16 +47,14 @@ def test_a_stopped_measurement_resumes_with_the_plans_it_made(tmp_path, monkeypa
     assert [p["moves"] for p in fresh["search_plans"]] == [p["moves"] for p in resumed["search_plans"]]
 
 
-def test_a_damaged_out_file_is_not_resumed_from(tmp_path):
-    lnp = _script()
+def test_a_damaged_out_file_is_not_resumed_from(lnp, tmp_path):
     out = tmp_path / "rows.json"
     out.write_text("[{\"modules\": 4, ")  # cut off mid-write by an older version
     assert lnp._previous_row(out, 4, {key: None for key in lnp.SAME_RUN}) is None
     assert lnp._previous_row(tmp_path / "missing.json", 4, {}) is None
 
 
-def test_retry_deeper_searches_only_the_pairs_without_a_plan_and_marks_them(monkeypatch):
-    lnp = _script()
+def test_retry_deeper_searches_only_the_pairs_without_a_plan_and_marks_them(lnp, monkeypatch):
     starts, goals = lnp.draw_pairs(4, 3, torch.Generator().manual_seed(5), start="line")
     # as if the last two had found nothing within a shorter horizon
     plans = [{"moves": 3, "bound": 3, "s": 1.0}, {"moves": None, "bound": 4, "s": 2.0},
