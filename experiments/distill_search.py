@@ -1,8 +1,10 @@
-"""Expert iteration at one module count: the policy search's plans distilled into the policy alone.
+"""Expert iteration: the policy search's plans distilled into the policy alone.
 
     python experiments/distill_search.py --modules 20 --checkpoint pretrained/factorised20_paper.pt \
         --out runs/distill20 --rounds 6 --pairs 200 --time-limit-min 90
     python experiments/distill_search.py --out runs/distill20 --resume    # goes on after a stop
+    python experiments/distill_search.py --modules 20 --also-modules 4 6 8 10 --handover failures \
+        --checkpoint pretrained/factorised20_mixed.pt --dataset runs/distill20/dataset.pt --out runs/sizes
 
 The policy search (beam search guided by the policy) solves every line and random start at 20
 modules within 1.1-1.7 x the lower bound, where the policy alone solves 84-91% and 56-76%; SAC
@@ -15,16 +17,22 @@ fine-tuning did not close that gap (docs/large-n.md). This closes it by imitatio
    the ones it reaches itself;
 2. plans from there with the policy search guided by the current policy (``--beam``, then 4x
    where that finds nothing), labels every state on each plan with its planned move, and adds
-   them to the dataset of all rounds;
+   them to the dataset of all rounds; with ``--handover failures`` it also plays the policy
+   alone (loop-free and sampled) on ``--probe-pairs`` more fresh pairs and plans from
+   ``--per-failure`` configurations of every failed episode, so the labels land where the
+   policy goes wrong;
+   ``--also-modules`` does the same at other module counts (``--also-pairs`` each), into
+   the one network (module-factorised: no weight depends on n);
 3. trains the actor by behaviour cloning (the masked actor's cross-entropy on the labelled
    moves; ``--epochs`` passes over the dataset, Adam at ``--lr``);
 4. measures the policy alone, sampled and loop-free, on fixed held-out pairs (``--eval-pairs``
-   of each start, ``--eval-seed``: the same pairs whatever ``--seed``) at the horizon
-   ``default_max_steps(n)``.
+   of each start, ``--eval-seed``: the same pairs whatever ``--seed``; line starts only at the
+   ``--also-modules`` sizes) at the horizon ``default_max_steps(n)``.
 
 ``--out`` keeps ``policy.pt`` (a policy file: ``load_policy``, ``plan.py``, ``evaluate.py`` and
 ``experiments/large_n_planning.py`` read it) after every round, ``best.pt`` (the round with the
-highest mean of the four held-out rates), ``dataset.pt``, ``optimizer.pt`` and ``history.json``;
+highest mean of the held-out rates), ``dataset.pt`` (``{module count: TensorDict}``; ``--dataset``
+starts another run from it), ``optimizer.pt`` and ``history.json``;
 all written atomically, so a stop loses at most the round under way, and ``--resume`` goes on
 from them.
 """
@@ -86,6 +94,34 @@ def handover_states(policy, starts, goals, max_steps: int, generator: torch.Gene
     return kept[~solved], goals[~solved]
 
 
+@torch.no_grad()
+def failure_states(policy, starts, goals, max_steps: int, per_failure: int, generator: torch.Generator,
+                   seed: int, after: float = 0.0) -> tuple[torch.Tensor, torch.Tensor, dict]:
+    """Where the policy alone goes wrong: each pair played loop-free and sampled for
+    ``max_steps``; from every failed episode, ``per_failure`` configurations drawn from its
+    trajectory after the fraction ``after`` of it (0: its start included), with their goals;
+    and the failures per mode."""
+    picked, picked_goals, failures = [], [], {}
+    for mode in ("loop_free", "sampled"):
+        result = run_episodes(policy, starts, goals, max_steps, mode=mode, seed=seed)
+        failed = (~result.success).nonzero().flatten()
+        failures[mode] = len(failed)
+        if not len(failed):
+            continue
+        # The failed episodes replayed together, one batched move per step (their actions are all valid).
+        state, trajectory = starts[failed], [starts[failed]]
+        for t in range(max_steps):
+            state = lattice.apply_actions(state, result.actions[failed, t])
+            trajectory.append(state)
+        trajectory = torch.stack(trajectory, dim=1)  # (failed, max_steps + 1, n, 3)
+        step = torch.randint(int(after * max_steps), max_steps + 1, (len(failed), per_failure), generator=generator)
+        picked.append(trajectory[torch.arange(len(failed))[:, None], step].flatten(0, 1))
+        picked_goals.append(goals[failed].repeat_interleave(per_failure, dim=0))
+    if not picked:
+        return starts[:0], goals[:0], failures
+    return torch.cat(picked), torch.cat(picked_goals), failures
+
+
 def labelled_plans(guide, starts, goals, beam: int, max_depth: int) -> tuple[TensorDict, int]:
     """Every state of the guide's searched plans with its planned move (``positions``,
     ``desired_goal``, ``action_mask``, ``action``), and how many pairs found no plan (at
@@ -112,16 +148,22 @@ def labelled_plans(guide, starts, goals, beam: int, max_depth: int) -> tuple[Ten
     return data, failed
 
 
-def clone_epochs(actor, optimizer, data: TensorDict, epochs: int, batch_size: int, generator: torch.Generator) -> float:
-    """``epochs`` shuffled passes of behaviour cloning over ``data``; the last pass's mean loss."""
+def clone_epochs(actor, optimizer, data, epochs: int, batch_size: int, generator: torch.Generator) -> float:
+    """``epochs`` shuffled passes of behaviour cloning over ``data`` (a TensorDict, or a dict of
+    them by module count: each batch holds one size, the batches of all sizes in one shuffled
+    order); the last pass's mean loss."""
+    datasets = list(data.values()) if isinstance(data, dict) else [data]
     network = actor_network(actor).train()
     losses = []
     for _ in range(epochs):
         losses = []
-        order = torch.randperm(data.shape[0], generator=generator)
-        for begin in range(0, len(order), batch_size):
-            batch = data[order[begin:begin + batch_size]]
-            loss = behaviour_cloning_loss(actor, batch)
+        batches = []
+        for which, part in enumerate(datasets):
+            order = torch.randperm(part.shape[0], generator=generator)
+            batches += [(which, order[begin:begin + batch_size]) for begin in range(0, len(order), batch_size)]
+        for i in torch.randperm(len(batches), generator=generator).tolist():
+            which, index = batches[i]
+            loss = behaviour_cloning_loss(actor, datasets[which][index])
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -130,22 +172,53 @@ def clone_epochs(actor, optimizer, data: TensorDict, epochs: int, batch_size: in
     return sum(losses) / max(len(losses), 1)
 
 
-def held_out(policy, eval_pairs: dict, max_steps: int, seed: int) -> dict:
-    """The policy alone on the held-out pairs: success per start and mode."""
+def held_out(policy, eval_pairs: dict, seed: int) -> dict:
+    """The policy alone on the held-out pairs (``{name: (starts, goals)}``, each at its size's
+    horizon ``default_max_steps``): success per name and mode, as ``{name}_{mode}``."""
     out = {}
-    for start, (starts, goals) in eval_pairs.items():
+    for name, (starts, goals) in eval_pairs.items():
         for mode in ("sampled", "loop_free"):
-            out[f"{start}_{mode}"] = run_episodes(policy, starts, goals, max_steps, mode=mode, seed=seed).success_rate
+            out[f"{name}_{mode}"] = run_episodes(policy, starts, goals, default_max_steps(starts.shape[1]),
+                                                 mode=mode, seed=seed).success_rate
     return out
+
+
+def round_labels(actor, m: int, pairs: int, r: int, args: argparse.Namespace, generator: torch.Generator) -> tuple[TensorDict, dict]:
+    """One round's labelled plans at ``m`` modules: ``pairs`` fresh pairs (from round 2, handed
+    over by the policy's play), with ``--handover failures`` the configurations of its failed
+    episodes on ``--probe-pairs`` more; and what it counted."""
+    horizon = default_max_steps(m)
+    starts, goals = draw_mixed(m, pairs, generator)
+    if r > 1:  # from where the current policy gets to (round 1: the expert's own states)
+        starts, goals = handover_states(actor, starts, goals, horizon // 2, generator)
+    info = {}
+    if args.handover == "failures":
+        more = draw_mixed(m, args.probe_pairs, generator)
+        failed_at, failed_goals, probe = failure_states(actor, *more, horizon, args.per_failure, generator,
+                                                        args.seed * 1000 + r, args.failure_after)
+        starts, goals = torch.cat([starts, failed_at]), torch.cat([goals, failed_goals])
+        info = {f"probe_{mode}_failed": count for mode, count in probe.items()}
+    guide = copy.deepcopy(actor).eval()
+    new, failed = labelled_plans(guide, starts, goals, args.beam, horizon)
+    return new, {"pairs_planned": int(starts.shape[0]), **info, "no_plan": failed, "new_frames": int(new.shape[0])}
 
 
 def distilled_config(config: dict, args: argparse.Namespace) -> dict:
     """The starting policy's config, saying what this run trained on: line and random starts
-    (``env.start: mixed``) at ``--modules``, and the distillation's settings (``distill``)."""
+    (``env.start: mixed``) at ``--modules``, and the distillation's settings (``distill``; a
+    run from a policy distilled before keeps that one's under ``distill.previous``). A resumed
+    run's policy file says it already, and is kept as it is."""
     config = copy.deepcopy(config)
-    if "distill" not in config:  # a resumed run's policy file says it already
-        config["distill"] = {"from": str(args.checkpoint), "pairs": args.pairs, "beam": args.beam,
-                             "epochs": args.epochs, "lr": args.lr, "batch_size": args.batch_size, "seed": args.seed}
+    if not args.resume:
+        distill = {"from": str(args.checkpoint), "dataset": None if args.dataset is None else str(args.dataset),
+                   "pairs": args.pairs, "beam": args.beam, "epochs": args.epochs, "lr": args.lr,
+                   "batch_size": args.batch_size, "seed": args.seed, "handover": args.handover,
+                   "also_modules": list(args.also_modules), "also_pairs": args.also_pairs}
+        if args.handover == "failures":
+            distill |= {"probe_pairs": args.probe_pairs, "per_failure": args.per_failure, "failure_after": args.failure_after}
+        if "distill" in config:
+            distill["previous"] = config["distill"]
+        config["distill"] = distill
     config["env"].update(num_modules=args.modules, start="mixed", goal_sampler="growth",
                          max_steps=default_max_steps(args.modules))
     config["seed"] = args.seed
@@ -168,6 +241,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="folder for policy.pt, best.pt, dataset.pt, history.json")
     parser.add_argument("--rounds", type=int, default=6)
     parser.add_argument("--pairs", type=int, default=200, help="fresh pairs planned per round (half line, half random)")
+    parser.add_argument("--handover", choices=("play", "failures"), default="play",
+                        help="play: plan from where the policy gets to in a random number of steps; failures: that, "
+                             "and from configurations of the policy's failed episodes on --probe-pairs more pairs")
+    parser.add_argument("--probe-pairs", type=int, default=500, help="--handover failures: pairs the policy plays alone per round")
+    parser.add_argument("--per-failure", type=int, default=2, help="--handover failures: configurations planned from per failed episode")
+    parser.add_argument("--failure-after", type=float, default=0.0,
+                        help="--handover failures: draw those configurations after this fraction of the episode (0 to 1; "
+                             "0.5: its second half, where a failed episode wanders near its goal)")
+    parser.add_argument("--dataset", type=existing_file, default=None,
+                        help="a dataset.pt of an earlier run to start from (its labelled plans are kept and trained on)")
+    parser.add_argument("--also-modules", type=int, nargs="*", default=[],
+                        help="smaller (or other) module counts distilled alongside --modules, line and random starts each")
+    parser.add_argument("--also-pairs", type=int, default=50, help="fresh pairs per round at each --also-modules size")
     parser.add_argument("--beam", type=int, default=64)
     parser.add_argument("--epochs", type=int, default=3, help="passes over the whole dataset per round")
     parser.add_argument("--batch-size", type=int, default=256)
@@ -179,10 +265,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--time-limit-min", type=float, default=0, help="no new round after this many minutes (0: none)")
     parser.add_argument("--resume", action="store_true", help="go on from --out's policy.pt, dataset.pt and history.json")
     args = parser.parse_args(argv)
-    if args.modules < 2 or min(args.rounds, args.pairs, args.beam, args.epochs, args.batch_size, args.eval_pairs) < 1 or args.lr <= 0:
-        parser.error("need --modules >= 2, --lr > 0 and --rounds, --pairs, --beam, --epochs, --batch-size, --eval-pairs >= 1")
+    if args.modules < 2 or min(args.rounds, args.pairs, args.beam, args.epochs, args.batch_size, args.eval_pairs,
+                               args.probe_pairs, args.per_failure, args.also_pairs) < 1 or args.lr <= 0 \
+            or any(m < 2 or m == args.modules for m in args.also_modules) or not 0 <= args.failure_after <= 1:
+        parser.error("need --modules >= 2, --also-modules >= 2 and other than --modules, --lr > 0 and --rounds, "
+                     "--pairs, --also-pairs, --probe-pairs, --per-failure, --beam, --epochs, --batch-size, --eval-pairs >= 1, "
+                     "--failure-after in [0, 1]")
     torch.set_num_threads(args.threads)
-    n, horizon = args.modules, default_max_steps(args.modules)
+    n, sizes = args.modules, [args.modules, *sorted(set(args.also_modules))]
     files = {name: args.out / f"{name}.pt" for name in ("policy", "best", "dataset", "optimizer")}
     history_file = args.out / "history.json"
     if args.resume:
@@ -190,13 +280,20 @@ def main(argv: list[str] | None = None) -> int:
         if missing:
             parser.exit(2, f"distill_search.py: error: --resume: {', '.join(missing)} missing; start without --resume\n")
         state = load_checkpoint(files["policy"])
-        data = torch.load(files["dataset"], weights_only=False)
+        data = load_dataset(files["dataset"], n)
+        if data is None:
+            parser.exit(2, f"distill_search.py: error: --resume: {files['dataset']} is not a dataset of this run\n")
         history = json.loads(history_file.read_text())
     else:
         if history_file.exists():
             parser.exit(2, f"distill_search.py: error: {args.out} holds a run already; --resume it or pick another --out\n")
         state = load_checkpoint(args.checkpoint)
-        data, history = None, {"args": {k: str(v) for k, v in vars(args).items()}, "rounds": []}
+        data = {}
+        if args.dataset is not None:
+            data = load_dataset(args.dataset, n)
+            if data is None or n not in data:
+                parser.exit(2, f"distill_search.py: error: --dataset {args.dataset}: not a dataset.pt of {n} modules\n")
+        history = {"args": {k: str(v) for k, v in vars(args).items()}, "rounds": []}
     actor = policy_from_state(state, args.checkpoint, num_modules=n)
     state = {**state, "config": distilled_config(state["config"], args)}
     optimizer = torch.optim.Adam(actor_network(actor).parameters(), lr=args.lr)
@@ -204,10 +301,13 @@ def main(argv: list[str] | None = None) -> int:
         optimizer.load_state_dict(torch.load(files["optimizer"], weights_only=False))
     torch.manual_seed(args.seed)  # the hand-overs' sampled actions (run_episodes reseeds for its own)
     eval_pairs = {s: draw_pairs(n, args.eval_pairs, torch.Generator().manual_seed(args.eval_seed), start=s) for s in STARTS}
+    # The other sizes: line starts only (their per-n models' rows), keys m{size}_line.
+    eval_pairs |= {f"m{m}_line": draw_pairs(m, args.eval_pairs, torch.Generator().manual_seed(args.eval_seed), start="line")
+                   for m in sizes[1:]}
     args.out.mkdir(parents=True, exist_ok=True)
     began = time.perf_counter()
     if not history["rounds"]:  # round 0: the starting policy, measured the same way
-        history["rounds"].append({"round": 0, "frames": 0, **held_out(actor, eval_pairs, horizon, args.seed)})
+        history["rounds"].append({"round": 0, "frames": 0, **held_out(actor, eval_pairs, args.seed)})
         print(json.dumps(history["rounds"][-1]), flush=True)
         for name in ("policy", "best"):
             atomic_save(_policy_file(state, actor, 0), files[name])
@@ -219,17 +319,18 @@ def main(argv: list[str] | None = None) -> int:
             break
         t0 = time.perf_counter()
         gen = torch.Generator().manual_seed(args.seed * 1000 + r)
-        starts, goals = draw_mixed(n, args.pairs, gen)
-        if r > 1:  # from where the current policy gets to (round 1: the expert's own states)
-            starts, goals = handover_states(actor, starts, goals, horizon // 2, gen)
-        guide = copy.deepcopy(actor).eval()
-        new, failed = labelled_plans(guide, starts, goals, args.beam, horizon)
-        data = new if data is None else torch.cat([data, new])
+        row = {"round": r}
+        for m in sizes:
+            new, info = round_labels(actor, m, args.pairs if m == n else args.also_pairs, r, args, gen)
+            if new.shape[0]:
+                data[m] = torch.cat([data[m], new]) if m in data else new
+            row |= info if m == n else {f"m{m}_{k}": v for k, v in info.items()}
         planned = time.perf_counter() - t0
         loss = clone_epochs(actor, optimizer, data, args.epochs, args.batch_size, gen)
-        row = {"round": r, "pairs_planned": int(starts.shape[0]), "no_plan": failed, "new_frames": int(new.shape[0]),
-               "frames": int(data.shape[0]), "bc_loss": loss, "plan_s": planned,
-               "train_s": time.perf_counter() - t0 - planned, **held_out(actor, eval_pairs, horizon, args.seed)}
+        row |= {"frames": int(data[n].shape[0]) if n in data else 0,
+                **{f"m{m}_frames": int(data[m].shape[0]) for m in sizes[1:] if m in data},
+                "bc_loss": loss, "plan_s": planned, "train_s": time.perf_counter() - t0 - planned,
+                **held_out(actor, eval_pairs, args.seed)}
         row["round_s"] = time.perf_counter() - t0
         history["rounds"].append(row)
         atomic_save(_policy_file(state, actor, r), files["policy"])
@@ -241,6 +342,23 @@ def main(argv: list[str] | None = None) -> int:
         atomic_save_text(history_file, json.dumps(history, indent=1) + "\n")
         print(json.dumps(row), flush=True)
     return 0
+
+
+def load_dataset(path: Path, n: int) -> dict | None:
+    """An earlier run's labelled plans, ``{module count: TensorDict}`` (a run before
+    ``--also-modules`` saved one TensorDict, of ``n`` modules), or None if ``path`` holds no such thing."""
+    try:
+        data = torch.load(path, weights_only=False)
+    except Exception:  # a corrupt or foreign file: the caller says so in one line
+        return None
+    if isinstance(data, TensorDict):
+        data = {n: data}
+    keys = {"positions", "desired_goal", "action", "action_mask"}
+    if not isinstance(data, dict) or not all(
+            isinstance(m, int) and isinstance(part, TensorDict) and keys <= set(part.keys()) and part.shape[0]
+            and part["positions"].shape[1:] == (m, 3) for m, part in data.items()):
+        return None
+    return data
 
 
 def atomic_save_text(path: Path, text: str) -> None:

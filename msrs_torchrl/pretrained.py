@@ -109,9 +109,10 @@ MODELS: tuple[PretrainedModel, ...] = (
            {"paper": (14,)}, {"paper": (14,)}),
     _model("factorised20_paper.pt", "factorised", (4, 6, 8, 10, 14, 20), "paper", 0,
            {"paper": (4, 6, 8, 10, 14, 20, 30, 50)}),
-    # factorised20_paper.pt's actor distilled from its own policy search (experiments/distill_search.py)
-    _model("factorised20_mixed.pt", "factorised", (4, 6, 8, 10, 14, 20), "mixed", 0,
-           {"paper": (20, 50)}, {"paper": (20,)}),
+    # factorised20_paper.pt's actor distilled from its own policy search (experiments/distill_search.py),
+    # then from its failures, at 20 modules and at 4, 6, 8 and 10 in the same network
+    _model("factorised20_mixed.pt", "factorised", (4, 6, 8, 10, 14, 20), "mixed", 5,
+           {"paper": (4, 6, 8, 10, 20, 50)}, {"paper": (20,)}),
 )
 
 

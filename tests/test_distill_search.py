@@ -67,7 +67,7 @@ def test_a_run_writes_a_policy_file_and_resumes(ds, tmp_path, capsys):
     history = json.loads((out / "history.json").read_text())
     assert [r["round"] for r in history["rounds"]] == [0, 1, 2]
     frames = history["rounds"][-1]["frames"]
-    assert frames == torch.load(out / "dataset.pt", weights_only=False).shape[0] > 0
+    assert frames == torch.load(out / "dataset.pt", weights_only=False)[4].shape[0] > 0  # {module count: plans}
     assert (out / "optimizer.pt").is_file()  # a resume goes on with Adam's moments
     for name in ("policy.pt", "best.pt"):
         load_policy(out / name, num_modules=7)  # a policy file, served at any module count
@@ -83,3 +83,56 @@ def test_a_run_writes_a_policy_file_and_resumes(ds, tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         ds.main([*args, "--out", str(tmp_path / "none"), "--resume"])
     assert stop.value.code == 2 and "missing" in capsys.readouterr().err
+
+
+def test_failure_states_are_configurations_of_the_failed_episodes(ds):
+    policy = load_policy(CHECKPOINT, num_modules=8)
+    starts, goals = ds.draw_mixed(8, 12, torch.Generator().manual_seed(5))
+    horizon = 4  # too short for most pairs: failures in both modes
+    states, kept_goals, failures = ds.failure_states(policy, starts, goals, horizon, 3, torch.Generator().manual_seed(6), 0,
+                                                     after=0.5)
+    assert set(failures) == {"loop_free", "sampled"} and sum(failures.values()) > 0
+    assert states.shape[0] == kept_goals.shape[0] == 3 * sum(failures.values())
+    lattice.validate_configurations(states, 8, "states", require_module0_at_origin=True)  # raises if not
+    assert not lattice.matches_goal(states, kept_goals).any()  # a failed episode never reaches its goal
+    # each one lies on the second half of its failed episode, replayed move by move (loop-free
+    # failures first, then sampled)
+    from msrs_torchrl.evaluation import replay_states, run_episodes
+    picked = iter(states)
+    for mode in ("loop_free", "sampled"):
+        result = run_episodes(policy, starts, goals, horizon, mode=mode, seed=0)
+        for i in (~result.success).nonzero().flatten().tolist():
+            visited = replay_states(starts[i], result.actions[i])
+            for _ in range(3):
+                assert (visited[horizon // 2:] == next(picked)).flatten(1).all(1).any()
+
+
+def test_several_sizes_distil_into_one_network_and_resume(ds, tmp_path, capsys):
+    out = tmp_path / "sizes"
+    args = ["--modules", "5", "--also-modules", "4", "--checkpoint", str(CHECKPOINT), "--out", str(out), "--pairs", "4",
+            "--also-pairs", "4", "--eval-pairs", "4", "--epochs", "1", "--beam", "8", "--handover", "failures",
+            "--probe-pairs", "8"]
+    assert ds.main([*args, "--rounds", "1"]) == 0
+    data = torch.load(out / "dataset.pt", weights_only=False)
+    assert set(data) == {4, 5} and all(part["positions"].shape[1] == m for m, part in data.items())
+    row = json.loads((out / "history.json").read_text())["rounds"][-1]
+    assert {"m4_line_sampled", "m4_line_loop_free", "m4_frames", "probe_sampled_failed"} <= set(row)
+    assert row["frames"] == data[5].shape[0] and row["m4_frames"] == data[4].shape[0]
+    assert ds.main([*args, "--rounds", "2", "--resume"]) == 0
+    assert torch.load(out / "dataset.pt", weights_only=False)[4].shape[0] > data[4].shape[0]
+    assert load_policy(out / "policy.pt").config["distill"]["also_modules"] == [4]
+    # another run's labelled plans as the starting dataset, only at the same module count
+    again = ["--checkpoint", str(CHECKPOINT), "--pairs", "2", "--eval-pairs", "2", "--epochs", "1", "--beam", "8"]
+    assert ds.main(["--modules", "5", "--out", str(tmp_path / "more"), "--dataset", str(out / "dataset.pt"), *again]
+                   + ["--rounds", "1"]) == 0
+    assert torch.load(tmp_path / "more" / "dataset.pt", weights_only=False)[5].shape[0] > data[5].shape[0]
+    # a run from a distilled policy says so, and keeps what that one was trained with
+    assert ds.main(["--modules", "5", "--out", str(tmp_path / "again"), *again[2:], "--checkpoint", str(out / "policy.pt"),
+                    "--rounds", "1", "--handover", "failures", "--probe-pairs", "4", "--failure-after", "0.5"]) == 0
+    distill = load_policy(tmp_path / "again" / "policy.pt").config["distill"]
+    assert distill["from"] == str(out / "policy.pt") and distill["failure_after"] == 0.5
+    assert distill["previous"]["also_modules"] == [4] and distill["previous"]["rounds"] == 2
+    for bad in (out / "history.json", out / "dataset.pt"):
+        with pytest.raises(SystemExit) as stop:
+            ds.main(["--modules", "6", "--out", str(tmp_path / "bad"), "--dataset", str(bad), *again])
+        assert stop.value.code == 2 and "not a dataset.pt of 6 modules" in capsys.readouterr().err

@@ -7,6 +7,7 @@ import torch
 
 import msrs_torchrl
 from msrs_torchrl import lattice
+from msrs_torchrl.envs import default_max_steps
 
 PRETRAINED = Path(__file__).resolve().parents[1] / "pretrained"
 
@@ -54,7 +55,6 @@ def test_pretrained_factorised_network_at_its_own_and_another_module_count(modul
     set of weights at any n. Measured over 20 x 100 goals (README): 99.65% sampled at 4 modules,
     98.70% loop-free greedy at 6 (never trained there); floors about 3.5 standard deviations
     below on 300 goals."""
-    from msrs_torchrl.envs import default_max_steps
 
     torch.set_num_threads(1)
     policy = msrs_torchrl.load_policy(PRETRAINED / "factorised4_paper.pt", num_modules=modules)
@@ -137,16 +137,30 @@ def test_pretrained_twenty_module_policy():
 
 def test_pretrained_twenty_module_distilled_policy():
     """pretrained/factorised20_mixed.pt (factorised20_paper.pt distilled from its own policy
-    search, line and random starts; experiments/distill_search.py): measured 93.6% loop-free on
-    500 line -> growth goals (docs/large-n.md); these 40 seeded goals give 95.0%, and 95.0% from
-    40 random starts (factorised20_paper.pt: 92.5% and 82.5%). Loop-free greedy is
-    deterministic, so the floors guard against a regression, not against noise."""
+    search, line and random starts, then from its own failures at 20 modules and at 4 to 10 in
+    the same network; experiments/distill_search.py): measured LF_LINE% loop-free on 500 line ->
+    growth goals (docs/large-n.md); these 40 seeded goals give 90.0%, and 97.5% from 40 random
+    starts (the first distilled file: 95.0% and 95.0%). Loop-free greedy is deterministic, so
+    the floors guard against a regression, not against noise."""
     from msrs_torchrl.evaluation import draw_pairs
 
     torch.set_num_threads(1)
     policy = msrs_torchrl.load_policy(PRETRAINED / "factorised20_mixed.pt")
     assert policy.num_modules == 20 and policy.config["env"]["start"] == "mixed"
+    assert policy.config["distill"]["also_modules"] == [4, 6, 8, 10]
     _, result = from_the_line(policy, 20, 40, 160, "loop_free", seed=5)
     assert result.success_rate >= 0.85
     starts, goals = draw_pairs(20, 40, torch.Generator().manual_seed(123), start="random")
     assert msrs_torchrl.run_episodes(policy, starts, goals, 160, mode="loop_free", seed=5).success_rate >= 0.85
+
+
+@pytest.mark.parametrize("modules", [4, 6, 8, 10])
+def test_pretrained_twenty_module_distilled_policy_at_smaller_sizes(modules):
+    """The same file at 4 to 10 modules, sampled, 60 seeded line -> growth goals: measured 100,
+    100, 98.3 and 98.3% (the first distilled file, before those sizes were in its distillation:
+    91.7, 96.7, 98.3, 96.7%); on 200 pairs each it is within 1 point of the best per-n files
+    (docs/large-n.md). The seed fixes the draws: a floor against regression."""
+    torch.set_num_threads(1)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised20_mixed.pt", num_modules=modules)
+    _, result = from_the_line(policy, modules, 60, default_max_steps(modules), "sampled", seed=5)
+    assert result.success_rate >= 0.95
