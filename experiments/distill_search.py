@@ -55,6 +55,7 @@ from msrs_torchrl import lattice
 from msrs_torchrl.checkpoint import (
     CHECKPOINT_FORMAT,
     atomic_save,
+    atomic_write_text,
     load_checkpoint,
     policy_from_state,
 )
@@ -312,7 +313,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in ("policy", "best"):
             atomic_save(_policy_file(state, actor, 0), files[name])
         atomic_save(data, files["dataset"])
-        atomic_save_text(history_file, json.dumps(history, indent=1) + "\n")
+        atomic_write_text(history_file, json.dumps(history, indent=1) + "\n")
     for r in tqdm(range(len(history["rounds"]), args.rounds + 1), desc="rounds", unit="round", file=sys.stdout):
         if args.time_limit_min and time.perf_counter() - began > 60 * args.time_limit_min:
             print(f"time limit: stopping before round {r}", flush=True)
@@ -339,7 +340,7 @@ def main(argv: list[str] | None = None) -> int:
         score = [sum(v for k, v in x.items() if k.endswith(("_sampled", "_loop_free"))) for x in history["rounds"]]
         if score[-1] >= max(score):
             atomic_save(_policy_file(state, actor, r), files["best"])
-        atomic_save_text(history_file, json.dumps(history, indent=1) + "\n")
+        atomic_write_text(history_file, json.dumps(history, indent=1) + "\n")
         print(json.dumps(row), flush=True)
     return 0
 
@@ -359,12 +360,6 @@ def load_dataset(path: Path, n: int) -> dict | None:
             and part["positions"].shape[1:] == (m, 3) for m, part in data.items()):
         return None
     return data
-
-
-def atomic_save_text(path: Path, text: str) -> None:
-    partial = path.with_suffix(path.suffix + ".partial")
-    partial.write_text(text)
-    partial.replace(path)
 
 
 if __name__ == "__main__":

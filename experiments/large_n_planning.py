@@ -33,15 +33,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import time
 from pathlib import Path
 
 import torch
+from matplotlib.ticker import NullLocator
 from tqdm import tqdm
 
-from msrs_torchrl.checkpoint import load_policy
+from msrs_torchrl.checkpoint import atomic_write_text, load_policy
 from msrs_torchrl.config.cli import existing_file
 from msrs_torchrl.envs import default_max_steps
 from msrs_torchrl.evaluation import draw_pairs, run_episodes
@@ -175,10 +175,7 @@ def _previous_row(path: Path | None, n: int, settings: dict) -> dict | None:
 
 def _write_rows(path: Path, rows: list[dict]) -> None:
     """Whole or not at all: a stop while writing leaves the previous file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_suffix(path.suffix + ".partial")
-    partial.write_text(json.dumps(rows, indent=1) + "\n")
-    os.replace(partial, path)
+    atomic_write_text(path, json.dumps(rows, indent=1) + "\n")
 
 
 def _pct(value) -> str:
@@ -208,7 +205,7 @@ def table(rows: list[dict]) -> str:
 def figure(rows: list[dict], out: Path) -> Path:
     ns = [r["modules"] for r in rows]
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
-    left.plot(ns, [r["bound_mean"] for r in rows], "k--", label="lower bound (mean)")
+    left.plot(ns, [r["bound_mean"] for r in rows], "k_--", markersize=12, label="lower bound (mean)")  # a mark: one size shows too
     left.plot(ns, [r["loop_free"]["moves_mean"] for r in rows], "o-", label="policy alone, loop-free")
     left.plot(ns, [r["search"]["moves_mean"] if r["search"] else None for r in rows], "s-", label="policy search")
     left.set(xscale="log", yscale="log", xlabel="modules", ylabel="moves per plan (mean, solved)")
@@ -217,7 +214,7 @@ def figure(rows: list[dict], out: Path) -> Path:
     right.set(xscale="log", yscale="log", xlabel="modules", ylabel="seconds per plan")
     for ax in (left, right):
         ax.set_xticks(ns, [str(n) for n in ns])
-        ax.minorticks_off()
+        ax.xaxis.set_minor_locator(NullLocator())  # the y axis keeps its minor labels: a range within a decade has no major one
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
     fig.suptitle(f"Learned planning from the {rows[0]['start']} start, {Path(rows[0]['checkpoint']).name}")

@@ -32,6 +32,7 @@ __all__ = [
     "CheckpointError",
     "Counters",
     "atomic_save",
+    "atomic_write_text",
     "policy_state",
     "save_checkpoint",
     "load_checkpoint",
@@ -72,6 +73,20 @@ def _write_file(obj, path: Path) -> None:
     torch.save(obj, path)
     with open(path, "rb") as handle:
         os.fsync(handle.fileno())
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """:func:`atomic_save` for text (a JSON of results, a history): whole or not at all, so a
+    stop while writing leaves the previous file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
 
 
 def atomic_save(obj, path: Path, previous: Path | None = None) -> None:

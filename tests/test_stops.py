@@ -279,3 +279,19 @@ def test_resume_of_a_finished_run_writes_nothing_and_fewer_epochs_is_an_error(tm
     assert result.returncode == 2
     assert result.stderr.strip().splitlines()[-1] == f"error: epochs=1 is below the 2 epochs {run_dir} has done: give epochs=2 or more"
     assert snapshot() == before
+
+
+def test_atomic_text_writes_replace_whole_files_and_leave_no_partial(tmp_path, monkeypatch):
+    path = tmp_path / "out" / "rows.json"
+    checkpoint_module.atomic_write_text(path, "first\n")
+    checkpoint_module.atomic_write_text(path, "second\n")
+    assert path.read_text() == "second\n" and sorted(p.name for p in path.parent.iterdir()) == ["rows.json"]
+
+    def torn(self, text):  # a stop (here: a full disk) in the middle of writing the new text
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Path, "write_text", torn)
+    with pytest.raises(OSError):
+        checkpoint_module.atomic_write_text(path, "third\n")
+    monkeypatch.undo()
+    assert path.read_text() == "second\n" and sorted(p.name for p in path.parent.iterdir()) == ["rows.json"]
