@@ -251,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="--handover failures: draw those configurations after this fraction of the episode (0 to 1; "
                              "0.5: its second half, where a failed episode wanders near its goal)")
     parser.add_argument("--dataset", type=existing_file, default=None,
-                        help="a dataset.pt of an earlier run to start from (its labelled plans are kept and trained on)")
+                        help="a dataset.pt of an earlier run to start from (its labelled plans, of any module counts, are kept and trained on)")
     parser.add_argument("--also-modules", type=int, nargs="*", default=[],
                         help="smaller (or other) module counts distilled alongside --modules, line and random starts each")
     parser.add_argument("--also-pairs", type=int, default=50, help="fresh pairs per round at each --also-modules size")
@@ -292,8 +292,8 @@ def main(argv: list[str] | None = None) -> int:
         data = {}
         if args.dataset is not None:
             data = load_dataset(args.dataset, n)
-            if data is None or n not in data:
-                parser.exit(2, f"distill_search.py: error: --dataset {args.dataset}: not a dataset.pt of {n} modules\n")
+            if data is None:
+                parser.exit(2, f"distill_search.py: error: --dataset {args.dataset}: not a dataset.pt of distill_search.py\n")
         history = {"args": {k: str(v) for k, v in vars(args).items()}, "rounds": []}
     actor = policy_from_state(state, args.checkpoint, num_modules=n)
     state = {**state, "config": distilled_config(state["config"], args)}

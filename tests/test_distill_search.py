@@ -121,7 +121,7 @@ def test_several_sizes_distil_into_one_network_and_resume(ds, tmp_path, capsys):
     assert ds.main([*args, "--rounds", "2", "--resume"]) == 0
     assert torch.load(out / "dataset.pt", weights_only=False)[4].shape[0] > data[4].shape[0]
     assert load_policy(out / "policy.pt").config["distill"]["also_modules"] == [4]
-    # another run's labelled plans as the starting dataset, only at the same module count
+    # another run's labelled plans as the starting dataset, at its own or another module count
     again = ["--checkpoint", str(CHECKPOINT), "--pairs", "2", "--eval-pairs", "2", "--epochs", "1", "--beam", "8"]
     assert ds.main(["--modules", "5", "--out", str(tmp_path / "more"), "--dataset", str(out / "dataset.pt"), *again]
                    + ["--rounds", "1"]) == 0
@@ -132,7 +132,13 @@ def test_several_sizes_distil_into_one_network_and_resume(ds, tmp_path, capsys):
     distill = load_policy(tmp_path / "again" / "policy.pt").config["distill"]
     assert distill["from"] == str(out / "policy.pt") and distill["failure_after"] == 0.5
     assert distill["previous"]["also_modules"] == [4] and distill["previous"]["rounds"] == 2
-    for bad in (out / "history.json", out / "dataset.pt"):
+    assert ds.main(["--modules", "6", "--out", str(tmp_path / "six"), "--dataset", str(out / "dataset.pt"), *again]
+                   + ["--rounds", "1"]) == 0
+    six = torch.load(tmp_path / "six" / "dataset.pt", weights_only=False)  # the 4 and 5 plans kept beside the new 6
+    assert set(six) == {4, 5, 6} and six[4].shape[0] == torch.load(out / "dataset.pt", weights_only=False)[4].shape[0]
+    (tmp_path / "corrupt.pt").write_bytes(b"not a torch file")
+    for bad in (out / "history.json", tmp_path / "corrupt.pt"):
         with pytest.raises(SystemExit) as stop:
             ds.main(["--modules", "6", "--out", str(tmp_path / "bad"), "--dataset", str(bad), *again])
-        assert stop.value.code == 2 and "not a dataset.pt of 6 modules" in capsys.readouterr().err
+        assert stop.value.code == 2 and "not a dataset.pt of distill_search.py" in capsys.readouterr().err
+        assert not (tmp_path / "bad").exists()

@@ -138,10 +138,11 @@ def test_pretrained_twenty_module_policy():
 def test_pretrained_twenty_module_distilled_policy():
     """pretrained/factorised20_mixed.pt (factorised20_paper.pt distilled from its own policy
     search, line and random starts, then from its own failures at 20 modules and at 4 to 10 in
-    the same network; experiments/distill_search.py): measured LF_LINE% loop-free on 500 line ->
-    growth goals (docs/large-n.md); these 40 seeded goals give 90.0%, and 97.5% from 40 random
-    starts (the first distilled file: 95.0% and 95.0%). Loop-free greedy is deterministic, so
-    the floors guard against a regression, not against noise."""
+    the same network; experiments/distill_search.py): measured 95.8% loop-free on 500 line ->
+    growth goals (docs/large-n.md); these 40 seeded goals give 97.5%, and 97.5% from 40 random
+    starts (the round-6 file shipped before: 90.0% and 97.5%; the first distilled file: 95.0% and
+    95.0%). Loop-free greedy is deterministic, so the floors guard against a regression, not
+    against noise."""
     from msrs_torchrl.evaluation import draw_pairs
 
     torch.set_num_threads(1)
@@ -157,8 +158,8 @@ def test_pretrained_twenty_module_distilled_policy():
 @pytest.mark.parametrize("modules", [4, 6, 8, 10])
 def test_pretrained_twenty_module_distilled_policy_at_smaller_sizes(modules):
     """The same file at 4 to 10 modules, sampled, 60 seeded line -> growth goals: measured 100,
-    100, 98.3 and 98.3% (the first distilled file, before those sizes were in its distillation:
-    91.7, 96.7, 98.3, 96.7%); on 200 pairs each it is within 1 point of the best per-n files
+    100, 100 and 96.7% (the round-6 file shipped before: 100, 100, 98.3, 98.3%; the first
+    distilled file, before those sizes were in its distillation: 91.7, 96.7, 98.3, 96.7%); on 200 pairs each it is within 1 point of the best per-n files
     (docs/large-n.md). The seed fixes the draws: a floor against regression."""
     torch.set_num_threads(1)
     policy = msrs_torchrl.load_policy(PRETRAINED / "factorised20_mixed.pt", num_modules=modules)
