@@ -234,6 +234,23 @@ def _policy_file(state: dict, actor, rounds: int) -> dict:
             "actor": {k: v.detach().cpu().clone() for k, v in actor_network(actor).state_dict().items()}}
 
 
+def load_dataset(path: Path, n: int) -> dict | None:
+    """An earlier run's labelled plans, ``{module count: TensorDict}`` (a run before
+    ``--also-modules`` saved one TensorDict, of ``n`` modules), or None if ``path`` holds no such thing."""
+    try:
+        data = torch.load(path, weights_only=False)
+    except Exception:  # a corrupt or foreign file: the caller says so in one line
+        return None
+    if isinstance(data, TensorDict):
+        data = {n: data}
+    keys = {"positions", "desired_goal", "action", "action_mask"}
+    if not isinstance(data, dict) or not all(
+            isinstance(m, int) and isinstance(part, TensorDict) and keys <= set(part.keys()) and part.shape[0]
+            and part["positions"].shape[1:] == (m, 3) for m, part in data.items()):
+        return None
+    return data
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--modules", type=int, default=20)
@@ -343,23 +360,6 @@ def main(argv: list[str] | None = None) -> int:
         atomic_write_text(history_file, json.dumps(history, indent=1) + "\n")
         print(json.dumps(row), flush=True)
     return 0
-
-
-def load_dataset(path: Path, n: int) -> dict | None:
-    """An earlier run's labelled plans, ``{module count: TensorDict}`` (a run before
-    ``--also-modules`` saved one TensorDict, of ``n`` modules), or None if ``path`` holds no such thing."""
-    try:
-        data = torch.load(path, weights_only=False)
-    except Exception:  # a corrupt or foreign file: the caller says so in one line
-        return None
-    if isinstance(data, TensorDict):
-        data = {n: data}
-    keys = {"positions", "desired_goal", "action", "action_mask"}
-    if not isinstance(data, dict) or not all(
-            isinstance(m, int) and isinstance(part, TensorDict) and keys <= set(part.keys()) and part.shape[0]
-            and part["positions"].shape[1:] == (m, 3) for m, part in data.items()):
-        return None
-    return data
 
 
 if __name__ == "__main__":
