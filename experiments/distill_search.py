@@ -34,7 +34,7 @@ fine-tuning did not close that gap (docs/large-n.md). This closes it by imitatio
 highest mean of the held-out rates), ``dataset.pt`` (``{module count: TensorDict}``; ``--dataset``
 starts another run from it), ``optimizer.pt`` and ``history.json``;
 all written atomically, so a stop loses at most the round under way, and ``--resume`` goes on
-from them.
+from them (Adam's moments included; its rate is the resuming command's ``--lr``).
 """
 
 from __future__ import annotations
@@ -317,6 +317,8 @@ def main(argv: list[str] | None = None) -> int:
     optimizer = torch.optim.Adam(actor_network(actor).parameters(), lr=args.lr)
     if args.resume and files["optimizer"].is_file():
         optimizer.load_state_dict(torch.load(files["optimizer"], weights_only=False))
+        for group in optimizer.param_groups:  # Adam's moments go on; the rate is this command's --lr
+            group["lr"] = args.lr
     torch.manual_seed(args.seed)  # the hand-overs' sampled actions (run_episodes reseeds for its own)
     eval_pairs = {s: draw_pairs(n, args.eval_pairs, torch.Generator().manual_seed(args.eval_seed), start=s) for s in STARTS}
     # The other sizes: line starts only (their per-n models' rows), keys m{size}_line.

@@ -11,7 +11,8 @@ grown shapes, relabelled; goals grown at random, seeded) and the horizon
 ``msrs_torchrl.envs.default_max_steps(n)``:
 
 - *policy alone*: one batched episode per pair in ``MSRSEnv``, sampled and loop-free greedy
-  (``msrs_torchrl.evaluation.run_episodes``); time per plan is the batch's time over the pairs;
+  (``msrs_torchrl.evaluation.run_episodes``), each success rate with its 95% Wilson interval
+  (``success_ci95``); time per plan is the batch's time over the pairs;
 - *policy search*: :func:`msrs_torchrl.planning.policy_search` on the first ``--search-goals``
   pairs, one at a time (latency), at ``--beam`` (once more at 4x the width where that finds
   nothing), at most the horizon of moves: success, time per plan (median, max);
@@ -44,7 +45,7 @@ from tqdm import tqdm
 from msrs_torchrl.checkpoint import atomic_write_text, load_policy
 from msrs_torchrl.config.cli import existing_file
 from msrs_torchrl.envs import default_max_steps
-from msrs_torchrl.evaluation import draw_pairs, run_episodes
+from msrs_torchrl.evaluation import draw_pairs, run_episodes, wilson_interval
 from msrs_torchrl.figures.style import plt, save_figure
 from msrs_torchrl.planning import PathNotFoundError, moves_lower_bound, policy_search
 
@@ -59,7 +60,8 @@ def policy_alone(policy, starts, goals, bounds, max_steps: int, mode: str, seed:
     seconds = time.perf_counter() - began
     ok = result.success
     ratios = (result.moves[ok].double() / bounds[ok].double()).tolist()
-    return {"success": float(ok.double().mean()), "moves_mean": _mean(result.moves[ok].double().tolist()),
+    return {"success": float(ok.double().mean()), "success_ci95": list(wilson_interval(int(ok.sum()), len(ok))),
+            "moves_mean": _mean(result.moves[ok].double().tolist()),
             "moves_over_bound": _mean(ratios), "s_per_plan": seconds / len(starts)}
 
 
@@ -182,12 +184,19 @@ def _pct(value) -> str:
     return "–" if value is None else f"{100 * value:.0f}%"
 
 
+def _rate(mode: dict, pairs: int) -> str:
+    """A policy-alone success rate with its 95% Wilson interval (from the count for rows written
+    before they kept it)."""
+    low, high = mode.get("success_ci95") or wilson_interval(round(mode["success"] * pairs), pairs)
+    return f"{100 * mode['success']:.1f}% ({100 * low:.1f}-{100 * high:.1f})"
+
+
 def _ratio(value) -> str:
     return "–" if value is None else f"{value:.3f}"
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| modules | start | bound (mean) | sampled | loop-free | moves / bound (loop-free) | policy s/plan "
+    lines = ["| modules | start | bound (mean) | sampled (95% interval) | loop-free (95% interval) | moves / bound (loop-free) | policy s/plan "
              "| search | search moves / bound | search s/plan (median, max) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -195,8 +204,8 @@ def table(rows: list[dict]) -> str:
         search_cols = ("–", "–", "–") if s is None else (
             f"{_pct(s['success'])} of {s['pairs']}", _ratio(s["moves_over_bound"]), f"{s['s_median']:.2f}, {s['s_max']:.2f}")
         lines.append(
-            f"| {r['modules']} | {r['start']} | {r['bound_mean']:.1f} | {_pct(r['sampled']['success'])} "
-            f"| {_pct(r['loop_free']['success'])} | {_ratio(r['loop_free']['moves_over_bound'])} "
+            f"| {r['modules']} | {r['start']} | {r['bound_mean']:.1f} | {_rate(r['sampled'], r['pairs'])} "
+            f"| {_rate(r['loop_free'], r['pairs'])} | {_ratio(r['loop_free']['moves_over_bound'])} "
             f"| {r['loop_free']['s_per_plan']:.3f} | {' | '.join(search_cols)} |"
         )
     return "\n".join(lines)
@@ -207,10 +216,13 @@ def figure(rows: list[dict], out: Path) -> Path:
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
     left.plot(ns, [r["bound_mean"] for r in rows], "k_--", markersize=12, label="lower bound (mean)")  # a mark: one size shows too
     left.plot(ns, [r["loop_free"]["moves_mean"] for r in rows], "o-", label="policy alone, loop-free")
-    left.plot(ns, [r["search"]["moves_mean"] if r["search"] else None for r in rows], "s-", label="policy search")
+    searched = any(r["search"] for r in rows)  # no empty legend entry for a measurement without searches
+    if searched:
+        left.plot(ns, [r["search"]["moves_mean"] if r["search"] else None for r in rows], "s-", label="policy search")
     left.set(xscale="log", yscale="log", xlabel="modules", ylabel="moves per plan (mean, solved)")
     right.plot(ns, [r["loop_free"]["s_per_plan"] for r in rows], "o-", label="policy alone (batched)")
-    right.plot(ns, [r["search"]["s_median"] if r["search"] else None for r in rows], "s-", label="policy search (median)")
+    if searched:
+        right.plot(ns, [r["search"]["s_median"] if r["search"] else None for r in rows], "s-", label="policy search (median)")
     right.set(xscale="log", yscale="log", xlabel="modules", ylabel="seconds per plan")
     for ax in (left, right):
         ax.set_xticks(ns, [str(n) for n in ns])

@@ -74,9 +74,11 @@ def test_a_run_writes_a_policy_file_and_resumes(ds, tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:  # the run is there: not started again over it
         ds.main([*args, "--rounds", "2"])
     assert stop.value.code == 2 and "--resume" in capsys.readouterr().err
-    assert ds.main([*args, "--rounds", "3", "--resume"]) == 0
+    assert ds.main([*args, "--rounds", "3", "--resume", "--lr", "5e-5"]) == 0
     history = json.loads((out / "history.json").read_text())
     assert [r["round"] for r in history["rounds"]] == [0, 1, 2, 3] and history["rounds"][-1]["frames"] > frames
+    saved = torch.load(out / "optimizer.pt", weights_only=False)  # the moments go on, the rate is the new --lr
+    assert {g["lr"] for g in saved["param_groups"]} == {5e-5} and saved["state"]
     config = load_policy(out / "policy.pt").config  # says what it was trained on, and how
     assert config["env"]["start"] == "mixed" and config["env"]["num_modules"] == 4
     assert config["distill"]["rounds"] == 3 and config["distill"]["from"] == str(CHECKPOINT)
