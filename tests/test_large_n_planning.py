@@ -28,10 +28,11 @@ def test_a_stopped_measurement_resumes_with_the_plans_it_made(lnp, tmp_path, mon
     # the policy-alone results before any search, then after every plan, then the row
     assert [len(row.get("search_plans", [])) for row in written] == [0, 1, 2, 2]
     assert written[0]["search"] is None and written[0]["sampled"] == first["sampled"]
+    table = lnp.table([first])
     for mode in ("sampled", "loop_free"):  # each rate with its interval, in the table too
         low, high = first[mode]["success_ci95"]
         assert 0 <= low <= first[mode]["success"] <= high <= 1 and high - low > 0.3  # 3 pairs: wide
-    assert f"{100 * first['loop_free']['success']:.1f}% ({100 * low:.1f}-{100 * high:.1f})" in lnp.table([first])
+        assert f"{100 * first[mode]['success']:.1f}% ({100 * low:.1f}-{100 * high:.1f})" in table
     out = tmp_path / "rows.json"
     lnp._write_rows(out, [first])
     settings = {key: first[key] for key in lnp.SAME_RUN}
