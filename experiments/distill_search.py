@@ -20,7 +20,8 @@ fine-tuning did not close that gap (docs/large-n.md). This closes it by imitatio
    them to the dataset of all rounds; with ``--handover failures`` it also plays the policy
    alone (loop-free and sampled) on ``--probe-pairs`` more fresh pairs and plans from
    ``--per-failure`` configurations of every failed episode, so the labels land where the
-   policy goes wrong;
+   policy goes wrong (``--pairs 0``: only there; at 50 modules the policy alone fails in the
+   last stretch, where the search's plans are tens of moves, not hundreds);
    ``--also-modules`` does the same at other module counts (``--also-pairs`` each), into
    the one network (module-factorised: no weight depends on n);
 3. trains the actor by behaviour cloning (the masked actor's cross-entropy on the labelled
@@ -72,6 +73,9 @@ def draw_mixed(n: int, count: int, generator: torch.Generator) -> tuple[torch.Te
     """``count`` pairs, the first half from the line, the rest from random grown shapes."""
     half = count // 2
     parts = [draw_pairs(n, k, generator, start=start) for k, start in ((half, "line"), (count - half, "random")) if k]
+    if not parts:  # --pairs 0: a round plans only from the failures of --handover failures
+        empty = torch.zeros(0, n, 3, dtype=torch.int64)
+        return empty, empty.clone()
     return torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
 
 
@@ -127,6 +131,8 @@ def labelled_plans(guide, starts, goals, beam: int, max_depth: int) -> tuple[Ten
     """Every state of the guide's searched plans with its planned move (``positions``,
     ``desired_goal``, ``action_mask``, ``action``), and how many pairs found no plan (at
     ``beam``, then 4 x ``beam``)."""
+    if not len(starts):  # --pairs 0 and a policy that failed no probe
+        return TensorDict({}, batch_size=[0]), 0
     plans = search_planner(guide, beam, max_depth)(starts, goals)  # an empty plan: none found
     failed = int((torch.tensor([not plan for plan in plans]) & ~lattice.matches_goal(starts, goals)).sum())
     rows = {"positions": [], "desired_goal": [], "action": []}
@@ -190,7 +196,7 @@ def round_labels(actor, m: int, pairs: int, r: int, args: argparse.Namespace, ge
     episodes on ``--probe-pairs`` more; and what it counted."""
     horizon = default_max_steps(m)
     starts, goals = draw_mixed(m, pairs, generator)
-    if r > 1:  # from where the current policy gets to (round 1: the expert's own states)
+    if r > 1 and len(starts):  # from where the current policy gets to (round 1: the expert's own states)
         starts, goals = handover_states(actor, starts, goals, horizon // 2, generator)
     info = {}
     if args.handover == "failures":
@@ -258,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="the policy to start from (a factorised policy file or training checkpoint)")
     parser.add_argument("--out", type=Path, required=True, help="folder for policy.pt, best.pt, dataset.pt, history.json")
     parser.add_argument("--rounds", type=int, default=6)
-    parser.add_argument("--pairs", type=int, default=200, help="fresh pairs planned per round (half line, half random)")
+    parser.add_argument("--pairs", type=int, default=200, help="fresh pairs planned per round (half line, half random; 0 with --handover failures: the failures only)")
     parser.add_argument("--handover", choices=("play", "failures"), default="play",
                         help="play: plan from where the policy gets to in a random number of steps; failures: that, "
                              "and from configurations of the policy's failed episodes on --probe-pairs more pairs")
@@ -283,12 +289,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--time-limit-min", type=float, default=0, help="no new round after this many minutes (0: none)")
     parser.add_argument("--resume", action="store_true", help="go on from --out's policy.pt, dataset.pt and history.json")
     args = parser.parse_args(argv)
-    if args.modules < 2 or min(args.rounds, args.pairs, args.beam, args.epochs, args.batch_size, args.eval_pairs,
-                               args.probe_pairs, args.per_failure, args.also_pairs) < 1 or args.lr <= 0 \
-            or any(m < 2 or m == args.modules for m in args.also_modules) or not 0 <= args.failure_after <= 1:
-        parser.error("need --modules >= 2, --also-modules >= 2 and other than --modules, --lr > 0 and --rounds, "
-                     "--pairs, --also-pairs, --probe-pairs, --per-failure, --beam, --epochs, --batch-size, --eval-pairs >= 1, "
-                     "--failure-after in [0, 1]")
+    least_pairs = 0 if args.handover == "failures" else 1  # the failures alone can fill a round
+    if args.modules < 2 or min(args.rounds, args.beam, args.epochs, args.batch_size, args.eval_pairs,
+                               args.probe_pairs, args.per_failure) < 1 or min(args.pairs, args.also_pairs) < least_pairs \
+            or args.lr <= 0 or any(m < 2 or m == args.modules for m in args.also_modules) \
+            or not 0 <= args.failure_after <= 1:
+        parser.error("need --modules >= 2, --also-modules >= 2 and other than --modules, --lr > 0, "
+                     "--rounds, --probe-pairs, --per-failure, --beam, --epochs, --batch-size, --eval-pairs >= 1, "
+                     "--pairs and --also-pairs >= 1 (>= 0 with --handover failures), --failure-after in [0, 1]")
     torch.set_num_threads(args.threads)
     n, sizes = args.modules, [args.modules, *sorted(set(args.also_modules))]
     files = {name: args.out / f"{name}.pt" for name in ("policy", "best", "dataset", "optimizer")}

@@ -144,3 +144,21 @@ def test_several_sizes_distil_into_one_network_and_resume(ds, tmp_path, capsys):
             ds.main(["--modules", "6", "--out", str(tmp_path / "bad"), "--dataset", str(bad), *again])
         assert stop.value.code == 2 and "not a dataset.pt of distill_search.py" in capsys.readouterr().err
         assert not (tmp_path / "bad").exists()
+
+
+def test_failures_only_rounds_plan_from_the_failed_episodes_alone(ds, tmp_path, capsys):
+    out = tmp_path / "failures"
+    args = ["--modules", "8", "--checkpoint", str(CHECKPOINT), "--out", str(out), "--pairs", "0", "--handover",
+            "failures", "--probe-pairs", "6", "--per-failure", "1", "--failure-after", "0.6", "--eval-pairs", "2",
+            "--epochs", "1", "--beam", "8", "--rounds", "2"]
+    assert ds.main(args) == 0
+    for row in json.loads((out / "history.json").read_text())["rounds"][1:]:
+        # no fresh pairs: one configuration planned from each failed probe episode, nothing else
+        assert row["pairs_planned"] == row["probe_loop_free_failed"] + row["probe_sampled_failed"]
+    assert ds.draw_mixed(8, 0, torch.Generator())[0].shape == (0, 8, 3)
+    data, failed = ds.labelled_plans(load_policy(CHECKPOINT, num_modules=8), *ds.draw_mixed(8, 0, torch.Generator()),
+                                     beam=8, max_depth=10)
+    assert data.shape[0] == 0 and failed == 0  # a round whose probes all succeeded plans nothing
+    with pytest.raises(SystemExit) as stop:  # without the failure hand-over a round would plan nothing
+        ds.main([*args[:8], "--out", str(tmp_path / "none")])
+    assert stop.value.code == 2 and "--pairs and --also-pairs >= 1" in capsys.readouterr().err

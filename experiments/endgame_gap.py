@@ -1,0 +1,149 @@
+"""Where the policy alone fails at large n: how close each failed episode comes to its goal,
+and how far the goal really is from there.
+
+    python experiments/endgame_gap.py --modules 50 --pairs 24 --steps 650 800 1000 \
+        --checkpoint pretrained/factorised20_mixed.pt --out docs/results-data/large_n/endgame_gap_50.json
+
+The policy plays ``--pairs`` line (or ``--start random``) -> growth pairs (``--seed`` + n, the
+pairs of ``large_n_planning.py``'s rows) alone, ``--mode`` loop-free by default, for the horizon
+``default_max_steps(n)`` (or ``--horizon``: how many more succeed given longer, the success within
+each horizon in ``success_within``). Each failed episode is replayed in one batch, and
+
+- its lower bound to the goal (``planning.moves_lower_bound``) every ``--every`` steps of its
+  second half (where it comes closest; far from the goal the bound costs far more to compute):
+  the lowest it reaches, and at which step;
+- from its configuration at each of ``--steps``, the policy search's plan to the goal (beam
+  ``--beam``, then 4x): its length against the bound there. The bound counts each module's own
+  distance, so a plan far longer than it means the last modules need long detours, not that the
+  policy was a move or two away.
+
+Prints a Markdown table; ``--out`` writes it as JSON with every failed pair's record.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from msrs_torchrl import lattice
+from msrs_torchrl.checkpoint import atomic_write_text, load_policy
+from msrs_torchrl.config.cli import existing_file
+from msrs_torchrl.envs import default_max_steps
+from msrs_torchrl.evaluation import draw_pairs, run_episodes
+from msrs_torchrl.planning import moves_lower_bound
+from msrs_torchrl.training.demonstrations import search_planner
+
+
+def failed_trajectories(starts: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """The configurations ``(k, T + 1, n, 3)`` of ``k`` episodes replayed together from their
+    ``starts`` by their ``actions (k, T)`` (all valid: a failed episode has no padding)."""
+    state, trajectory = starts, [starts]
+    for t in range(actions.shape[1]):
+        state = lattice.apply_actions(state, actions[:, t])
+        trajectory.append(state)
+    return torch.stack(trajectory, dim=1)
+
+
+def measure(policy, n: int, pairs: int, start: str, mode: str, steps: list[int], every: int, beam: int,
+            seed: int, horizon: int | None = None) -> dict:
+    horizon = horizon or default_max_steps(n)
+    starts, goals = draw_pairs(n, pairs, torch.Generator().manual_seed(seed + n), start=start)
+    result = run_episodes(policy, starts, goals, horizon, mode=mode, seed=seed)
+    failed = (~result.success).nonzero().flatten()
+    row = {"modules": n, "start": start, "mode": mode, "pairs": pairs, "horizon": horizon, "seed": seed,
+           "success": result.success_rate, "failed": len(failed), "beam": beam, "failures": [],
+           "success_within": {str(h): float((result.steps <= h).double().mean())
+                              for h in sorted({min(default_max_steps(n), horizon), horizon})}}
+    if not len(failed):
+        return row
+    trajectory = failed_trajectories(starts[failed], result.actions[failed])
+    k = len(failed)
+    sampled_at = torch.arange(horizon // 2, horizon + 1, every)
+    flat = trajectory[:, sampled_at].flatten(0, 1)
+    bounds = moves_lower_bound(flat, goals[failed].repeat_interleave(len(sampled_at), 0)).view(k, -1)
+    at_start = moves_lower_bound(starts[failed], goals[failed])
+    records = [{"pair": int(i), "bound_start": int(at_start[j]), "bound_min": int(bounds[j].min()),
+                "step_at_min": int(sampled_at[bounds[j].argmin()]), "bounds_every": bounds[j].tolist(), "at": {}}
+               for j, i in enumerate(failed.tolist())]
+    planner = search_planner(policy, beam, horizon)
+    for step in steps:
+        began = time.perf_counter()
+        here = trajectory[:, step]
+        plans = planner(here, goals[failed])
+        seconds = time.perf_counter() - began
+        for record, bound, plan in zip(records, moves_lower_bound(here, goals[failed]).tolist(), plans, strict=True):
+            record["at"][str(step)] = {"bound": int(bound), "plan": len(plan) if plan else None}
+        print(f"step {step}: {k} searches in {seconds:.0f} s", file=sys.stderr, flush=True)
+    row["failures"] = records
+    row["every"], row["bounds_from"] = every, horizon // 2
+    row["steps"] = steps
+    return row
+
+
+def summary(row: dict) -> list[str]:
+    """Table lines: one per searched step (medians over the failed episodes)."""
+    failures = row["failures"]
+    head = (f"{row['modules']} modules, {row['start']} starts, {row['mode']}: {row['success']:.0%} of {row['pairs']} "
+            f"solved; the {row['failed']} failed episodes come within a median "
+            f"{statistics.median(f['bound_min'] for f in failures) if failures else '-'} moves (bound) of the goal "
+            f"in their second half, at step {statistics.median(f['step_at_min'] for f in failures) if failures else '-'} of {row['horizon']}")
+    if len(row["success_within"]) > 1:
+        head += "; " + ", ".join(f"{rate:.0%} within {h} steps" for h, rate in row["success_within"].items())
+    lines = [head, "", "| step | bound (median) | search plan (median) | plan / bound (mean) | no plan |",
+             "|---|---|---|---|---|"]
+    for step in row.get("steps", []):
+        at = [f["at"][str(step)] for f in failures]
+        found = [a for a in at if a["plan"] is not None]
+        ratio = statistics.fmean(a["plan"] / max(a["bound"], 1) for a in found) if found else float("nan")
+        lines.append(f"| {step} | {statistics.median(a['bound'] for a in at)} | "
+                     f"{statistics.median(a['plan'] for a in found) if found else '-'} | {ratio:.1f} | "
+                     f"{len(at) - len(found)} |")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--modules", type=int, default=50)
+    parser.add_argument("--checkpoint", type=existing_file, default=Path("pretrained/factorised20_mixed.pt"))
+    parser.add_argument("--pairs", type=int, default=24)
+    parser.add_argument("--start", choices=("line", "random"), default="line")
+    parser.add_argument("--mode", choices=("loop_free", "sampled", "greedy"), default="loop_free")
+    parser.add_argument("--steps", type=int, nargs="*", default=None,
+                        help="steps of the failed episodes to search from (default: 65%%, 80%% and 100%% of the "
+                             "horizon; none: no searches)")
+    parser.add_argument("--horizon", type=int, default=0, help="steps per episode (0: default_max_steps(n))")
+    parser.add_argument("--every", type=int, default=10, help="steps between the bounds recorded along an episode")
+    parser.add_argument("--beam", type=int, default=64)
+    parser.add_argument("--seed", type=int, default=2024, help="the pairs: seed + n, as large_n_planning.py")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=None, help="a JSON file of the row and every failed pair")
+    args = parser.parse_args(argv)
+    horizon = args.horizon or (default_max_steps(args.modules) if args.modules >= 2 else 0)
+    steps = args.steps if args.steps is not None else [round(f * horizon) for f in (0.65, 0.8, 1.0)]
+    if args.modules < 2 or args.pairs < 1 or args.every < 1 or args.beam < 1 or args.horizon < 0 \
+            or not all(0 <= s <= horizon for s in steps):
+        parser.error(f"need --modules >= 2, --pairs, --every, --beam >= 1, --horizon >= 0 and --steps within "
+                     f"0..{horizon} (the horizon)")
+    torch.set_num_threads(args.threads)
+    try:
+        policy = load_policy(args.checkpoint, num_modules=args.modules)
+    except ValueError as error:  # a policy file of another size, or not a policy file
+        parser.exit(2, f"endgame_gap.py: error: {error}\n")
+    row = measure(policy, args.modules, args.pairs, args.start, args.mode, steps, args.every, args.beam, args.seed,
+                  horizon)
+    row["checkpoint"] = str(args.checkpoint)
+    print("\n".join(summary(row)))
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(args.out, json.dumps(row, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
