@@ -3,6 +3,8 @@ and how far the goal really is from there.
 
     python experiments/endgame_gap.py --modules 50 --pairs 24 --steps 650 800 1000 \
         --checkpoint pretrained/factorised20_mixed.pt --out docs/results-data/large_n/endgame_gap_50.json
+    python experiments/endgame_gap.py --from-json docs/results-data/large_n/endgame_gap_50.json \
+        --figure docs/figures/endgame_gap_50.png     # the table and figure of a saved run only
 
 The policy plays ``--pairs`` line (or ``--start random``) -> growth pairs (``--seed`` + n, the
 pairs of ``large_n_planning.py``'s rows) alone, ``--mode`` loop-free by default, for the horizon
@@ -17,7 +19,9 @@ each horizon in ``success_within``). Each failed episode is replayed in one batc
   distance, so a plan far longer than it means the last modules need long detours, not that the
   policy was a move or two away.
 
-Prints a Markdown table; ``--out`` writes it as JSON with every failed pair's record.
+Prints a Markdown table; ``--out`` writes it as JSON with every failed pair's record, and
+``--figure`` (default: beside ``--out``, .png) draws each failed episode's bound over its second
+half, with the search's plan lengths from the searched steps beside it.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from msrs_torchrl.checkpoint import atomic_write_text, load_policy
 from msrs_torchrl.config.cli import existing_file
 from msrs_torchrl.envs import default_max_steps
 from msrs_torchrl.evaluation import draw_pairs, run_episodes
+from msrs_torchrl.figures.style import plt, save_figure
 from msrs_torchrl.planning import moves_lower_bound
 from msrs_torchrl.training.demonstrations import search_planner
 
@@ -93,8 +98,8 @@ def summary(row: dict) -> list[str]:
             f"solved; the {row['failed']} failed episodes come within a median "
             f"{statistics.median(f['bound_min'] for f in failures) if failures else '-'} moves (bound) of the goal "
             f"in their second half, at step {statistics.median(f['step_at_min'] for f in failures) if failures else '-'} of {row['horizon']}")
-    if len(row["success_within"]) > 1:
-        head += "; " + ", ".join(f"{rate:.0%} within {h} steps" for h, rate in row["success_within"].items())
+    if len(row.get("success_within", {})) > 1:  # runs before --horizon have none
+        head += "; " + ", ".join(f"{rate:.0%} within {h} steps" for h, rate in row.get("success_within", {}).items())
     lines = [head, "", "| step | bound (median) | search plan (median) | plan / bound (mean) | no plan |",
              "|---|---|---|---|---|"]
     for step in row.get("steps", []):
@@ -105,6 +110,28 @@ def summary(row: dict) -> list[str]:
                      f"{statistics.median(a['plan'] for a in found) if found else '-'} | {ratio:.1f} | "
                      f"{len(at) - len(found)} |")
     return lines
+
+
+def figure(row: dict, out: Path) -> Path:
+    """The failed episodes' bounds against the step (one grey line each, log scale), and at
+    each searched step the search's plans from there (dots)."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    steps = list(range(row.get("bounds_from", 0), row["horizon"] + 1, row.get("every", 1)))
+    for i, record in enumerate(row["failures"]):
+        ax.plot(steps, [max(b, 0.8) for b in record["bounds_every"]], color="0.6", lw=0.8,
+                label="lower bound along a failed episode" if i == 0 else None)
+    for j, step in enumerate(row.get("steps", [])):
+        plans = [f["at"][str(step)]["plan"] for f in row["failures"] if f["at"][str(step)]["plan"] is not None]
+        ax.plot([step] * len(plans), plans, "o", color="C3", alpha=0.6, ms=4,
+                label="the search's plan from there" if j == 0 else None)
+    ax.set(yscale="log", xlabel="step", ylabel="moves to the goal",
+           title=f"{row['modules']} modules: the {row['failed']} of {row['pairs']} episodes the policy "
+                 f"({row['mode']}) does not finish")
+    if row["failures"]:
+        ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return save_figure(fig, out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -123,6 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=2024, help="the pairs: seed + n, as large_n_planning.py")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=None, help="a JSON file of the row and every failed pair")
+    parser.add_argument("--figure", type=Path, default=None, help="default: beside --out, .png")
+    parser.add_argument("--from-json", type=existing_file, default=None, help="a saved --out: its table and figure only")
     args = parser.parse_args(argv)
     horizon = args.horizon or (default_max_steps(args.modules) if args.modules >= 2 else 0)
     steps = args.steps if args.steps is not None else [round(f * horizon) for f in (0.65, 0.8, 1.0)]
@@ -130,6 +159,15 @@ def main(argv: list[str] | None = None) -> int:
             or not all(0 <= s <= horizon for s in steps):
         parser.error(f"need --modules >= 2, --pairs, --every, --beam >= 1, --horizon >= 0 and --steps within "
                      f"0..{horizon} (the horizon)")
+    if args.from_json is not None:
+        try:
+            row = json.loads(args.from_json.read_text())
+            print("\n".join(summary(row)))
+        except (ValueError, KeyError, TypeError) as error:
+            parser.exit(2, f"endgame_gap.py: error: --from-json {args.from_json}: not an --out of this script ({error!r})\n")
+        if args.figure is not None:
+            print(f"wrote {figure(row, args.figure)}")
+        return 0
     torch.set_num_threads(args.threads)
     try:
         policy = load_policy(args.checkpoint, num_modules=args.modules)
@@ -142,6 +180,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(args.out, json.dumps(row, indent=1) + "\n")
+    target = args.figure or (args.out.with_suffix(".png") if args.out else None)
+    if target is not None:
+        print(f"wrote {figure(row, target)}")
     return 0
 
 

@@ -3,6 +3,7 @@ and the search's plans from the configurations they reached."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -44,3 +45,22 @@ def test_records_hold_the_bounds_and_valid_plans_of_the_failures(eg):
         # a plan is never shorter than the bound from where it starts
         assert all(a["plan"] is None or a["plan"] >= a["bound"] for a in record["at"].values())
     assert "| step |" in "\n".join(eg.summary(row))
+
+
+def test_a_saved_run_redraws_its_table_and_figure_and_a_foreign_file_is_refused(eg, tmp_path, capsys):
+    out = tmp_path / "gap.json"
+    assert eg.main(["--modules", "6", "--pairs", "4", "--mode", "sampled", "--checkpoint", str(CHECKPOINT),
+                    "--horizon", "12", "--steps", "6", "12", "--out", str(out)]) == 0
+    assert out.with_suffix(".png").is_file()  # the figure beside --out
+    row = json.loads(out.read_text())
+    assert set(row["success_within"]) == {"12"} and row["horizon"] == 12 and row["steps"] == [6, 12]
+    capsys.readouterr()
+    assert eg.main(["--from-json", str(out), "--figure", str(tmp_path / "again.png")]) == 0
+    assert "| 12 |" in capsys.readouterr().out and (tmp_path / "again.png").is_file()
+    (tmp_path / "other.json").write_text("{}")
+    with pytest.raises(SystemExit) as stop:
+        eg.main(["--from-json", str(tmp_path / "other.json")])
+    assert stop.value.code == 2 and "not an --out of this script" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:  # steps past the horizon
+        eg.main(["--modules", "6", "--horizon", "12", "--steps", "20", "--checkpoint", str(CHECKPOINT)])
+    assert stop.value.code == 2
