@@ -320,7 +320,12 @@ def main(argv: list[str] | None = None) -> int:
             if data is None:
                 parser.exit(2, f"distill_search.py: error: --dataset {args.dataset}: not a dataset.pt of distill_search.py\n")
         history = {"args": {k: str(v) for k, v in vars(args).items()}, "rounds": []}
-    actor = policy_from_state(state, args.checkpoint, num_modules=n)
+    try:
+        actor = policy_from_state(state, args.checkpoint, num_modules=n)
+        for m in sizes[1:]:  # every size it is taught and measured at
+            policy_from_state(state, args.checkpoint, num_modules=m)
+    except ValueError as error:  # a policy of another size (an MLP serves its own n only)
+        parser.exit(2, f"distill_search.py: error: {error}\n")
     state = {**state, "config": distilled_config(state["config"], args)}
     optimizer = torch.optim.Adam(actor_network(actor).parameters(), lr=args.lr)
     if args.resume and files["optimizer"].is_file():

@@ -265,6 +265,11 @@ def main() -> None:
         if args.figure:
             print(f"wrote {figure(rows, args.figure)}")
         return
+    for n in args.modules:  # before any measurement: a policy of another size is one line, not a traceback
+        try:
+            load_policy(args.checkpoint, num_modules=n)
+        except ValueError as error:
+            parser.exit(2, f"large_n_planning.py: error: {error}\n")
     rows: list[dict] = []
     for n in args.modules:
         settings = {"start": args.start, "pairs": args.goals, "max_steps": default_max_steps(n),

@@ -162,3 +162,13 @@ def test_failures_only_rounds_plan_from_the_failed_episodes_alone(ds, tmp_path, 
     with pytest.raises(SystemExit) as stop:  # without the failure hand-over a round would plan nothing
         ds.main([*args[:8], "--out", str(tmp_path / "none")])
     assert stop.value.code == 2 and "--pairs and --also-pairs >= 1" in capsys.readouterr().err
+
+
+def test_a_policy_of_another_size_is_one_line_and_status_2(ds, tmp_path, capsys):
+    mlp = ROOT / "pretrained" / "mlp4_paper.pt"  # an MLP serves its own 4 modules only
+    for sizes in (["--modules", "8"], ["--modules", "4", "--also-modules", "6"]):
+        with pytest.raises(SystemExit) as stop:
+            ds.main([*sizes, "--checkpoint", str(mlp), "--out", str(tmp_path / "run")])
+        err = capsys.readouterr().err
+        assert stop.value.code == 2 and "trained for 4 modules" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "run").exists()

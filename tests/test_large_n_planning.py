@@ -79,3 +79,14 @@ def test_retry_deeper_searches_only_the_pairs_without_a_plan_and_marks_them(lnp,
     depths.clear()
     lnp.retry_deeper(policy, starts, goals, out, beam=4, depth=16)
     assert depths == []  # nothing left to retry at that depth
+
+
+def test_a_policy_of_another_size_is_one_line_and_status_2_before_anything_is_written(lnp, tmp_path, monkeypatch, capsys):
+    out = tmp_path / "rows.json"
+    monkeypatch.setattr("sys.argv", ["large_n_planning.py", "--modules", "8", "--goals", "1", "--search-goals", "0",
+                                     "--checkpoint", str(ROOT / "pretrained" / "mlp4_paper.pt"), "--out", str(out)])
+    with pytest.raises(SystemExit) as stop:
+        lnp.main()
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "trained for 4 modules, but 8 modules" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
