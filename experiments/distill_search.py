@@ -62,7 +62,7 @@ from msrs_torchrl.checkpoint import (
 )
 from msrs_torchrl.config.cli import existing_file
 from msrs_torchrl.envs import MSRSEnv, default_max_steps
-from msrs_torchrl.evaluation import draw_pairs, run_episodes
+from msrs_torchrl.evaluation import draw_pairs, replay_valid_batch, run_episodes
 from msrs_torchrl.networks import actor_network
 from msrs_torchrl.training.demonstrations import behaviour_cloning_loss, search_planner
 
@@ -113,12 +113,7 @@ def failure_states(policy, starts, goals, max_steps: int, per_failure: int, gene
         failures[mode] = len(failed)
         if not len(failed):
             continue
-        # The failed episodes replayed together, one batched move per step (their actions are all valid).
-        state, trajectory = starts[failed], [starts[failed]]
-        for t in range(max_steps):
-            state = lattice.apply_actions(state, result.actions[failed, t])
-            trajectory.append(state)
-        trajectory = torch.stack(trajectory, dim=1)  # (failed, max_steps + 1, n, 3)
+        trajectory = replay_valid_batch(starts[failed], result.actions[failed])  # (failed, max_steps + 1, n, 3)
         step = torch.randint(int(after * max_steps), max_steps + 1, (len(failed), per_failure), generator=generator)
         picked.append(trajectory[torch.arange(len(failed))[:, None], step].flatten(0, 1))
         picked_goals.append(goals[failed].repeat_interleave(per_failure, dim=0))

@@ -35,24 +35,13 @@ from pathlib import Path
 
 import torch
 
-from msrs_torchrl import lattice
 from msrs_torchrl.checkpoint import atomic_write_text, load_policy
 from msrs_torchrl.config.cli import existing_file
 from msrs_torchrl.envs import default_max_steps
-from msrs_torchrl.evaluation import draw_pairs, run_episodes
+from msrs_torchrl.evaluation import draw_pairs, replay_valid_batch, run_episodes
 from msrs_torchrl.figures.style import plt, save_figure
 from msrs_torchrl.planning import moves_lower_bound
 from msrs_torchrl.training.demonstrations import search_planner
-
-
-def failed_trajectories(starts: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-    """The configurations ``(k, T + 1, n, 3)`` of ``k`` episodes replayed together from their
-    ``starts`` by their ``actions (k, T)`` (all valid: a failed episode has no padding)."""
-    state, trajectory = starts, [starts]
-    for t in range(actions.shape[1]):
-        state = lattice.apply_actions(state, actions[:, t])
-        trajectory.append(state)
-    return torch.stack(trajectory, dim=1)
 
 
 def measure(policy, n: int, pairs: int, start: str, mode: str, steps: list[int], every: int, beam: int,
@@ -63,11 +52,12 @@ def measure(policy, n: int, pairs: int, start: str, mode: str, steps: list[int],
     failed = (~result.success).nonzero().flatten()
     row = {"modules": n, "start": start, "mode": mode, "pairs": pairs, "horizon": horizon, "seed": seed,
            "success": result.success_rate, "failed": len(failed), "beam": beam, "failures": [],
+           "steps": steps, "every": every, "bounds_from": horizon // 2,
            "success_within": {str(h): float((result.steps <= h).double().mean())
                               for h in sorted({min(default_max_steps(n), horizon), horizon})}}
     if not len(failed):
         return row
-    trajectory = failed_trajectories(starts[failed], result.actions[failed])
+    trajectory = replay_valid_batch(starts[failed], result.actions[failed])
     k = len(failed)
     sampled_at = torch.arange(horizon // 2, horizon + 1, every)
     flat = trajectory[:, sampled_at].flatten(0, 1)
@@ -86,8 +76,6 @@ def measure(policy, n: int, pairs: int, start: str, mode: str, steps: list[int],
             record["at"][str(step)] = {"bound": int(bound), "plan": len(plan) if plan else None}
         print(f"step {step}: {k} searches in {seconds:.0f} s", file=sys.stderr, flush=True)
     row["failures"] = records
-    row["every"], row["bounds_from"] = every, horizon // 2
-    row["steps"] = steps
     return row
 
 
@@ -98,8 +86,9 @@ def summary(row: dict) -> list[str]:
             f"solved; the {row['failed']} failed episodes come within a median "
             f"{statistics.median(f['bound_min'] for f in failures) if failures else '-'} moves (bound) of the goal "
             f"in their second half, at step {statistics.median(f['step_at_min'] for f in failures) if failures else '-'} of {row['horizon']}")
-    if len(row.get("success_within", {})) > 1:  # runs before --horizon have none
-        head += "; " + ", ".join(f"{rate:.0%} within {h} steps" for h, rate in row.get("success_within", {}).items())
+    within = row.get("success_within", {})  # runs before --horizon have none
+    if len(within) > 1:
+        head += "; " + ", ".join(f"{rate:.0%} within {h} steps" for h, rate in within.items())
     lines = [head, "", "| step | bound (median) | search plan (median) | plan / bound (mean) | no plan |",
              "|---|---|---|---|---|"]
     for step in row.get("steps", []):

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from msrs_torchrl.checkpoint import load_policy
-from msrs_torchrl.evaluation import draw_pairs, replay_states, run_episodes
+from msrs_torchrl.evaluation import draw_pairs, replay_states, replay_valid_batch, run_episodes
 from msrs_torchrl.planning import moves_lower_bound
 
 CHECKPOINT = Path(__file__).resolve().parents[1] / "pretrained" / "factorised4_paper.pt"
@@ -27,7 +27,7 @@ def test_failed_episodes_replay_as_one_at_a_time(eg):
     starts, goals = draw_pairs(7, 6, torch.Generator().manual_seed(3))
     result = run_episodes(policy, starts, goals, 5, mode="sampled", seed=0)  # too short: all fail
     assert not result.success.any()
-    together = eg.failed_trajectories(starts, result.actions)
+    together = replay_valid_batch(starts, result.actions)
     for i in range(6):
         assert (together[i] == replay_states(starts[i], result.actions[i])).all()
 

@@ -1,7 +1,7 @@
 """Evaluation of trained policies.
 
 * :mod:`.rollout` -- :func:`run_episodes` (one episode per start/goal pair, batched) and
-  :func:`replay_states`;
+  :func:`replay_states` (one episode, checked) and :func:`replay_valid_batch` (many, valid moves);
 * :mod:`.pairs` -- :func:`draw_pairs` and :func:`load_pairs_file`;
 * :mod:`.statistics` -- confidence intervals and per-mode summaries;
 * :mod:`.protocol` -- :func:`evaluate_policy`, the paper's test protocol next to the exact planner;
@@ -13,13 +13,19 @@
 from msrs_torchrl.evaluation.pairs import draw_pairs, load_pairs_file
 from msrs_torchrl.evaluation.protocol import EVALUATION_FORMAT, OptimalLengths, evaluate_policy
 from msrs_torchrl.evaluation.report import format_table
-from msrs_torchrl.evaluation.rollout import EpisodeResults, replay_states, run_episodes
+from msrs_torchrl.evaluation.rollout import (
+    EpisodeResults,
+    replay_states,
+    replay_valid_batch,
+    run_episodes,
+)
 from msrs_torchrl.evaluation.statistics import t_interval, wilson_interval
 
 __all__ = [
     "run_episodes",
     "EpisodeResults",
     "replay_states",
+    "replay_valid_batch",
     "draw_pairs",
     "load_pairs_file",
     "evaluate_policy",

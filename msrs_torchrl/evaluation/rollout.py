@@ -13,7 +13,7 @@ from msrs_torchrl import lattice
 from msrs_torchrl.envs import MSRSEnv
 from msrs_torchrl.evaluation.modes import EVAL_MODES, MODES
 
-__all__ = ["EpisodeResults", "run_episodes", "replay_states"]
+__all__ = ["EpisodeResults", "run_episodes", "replay_states", "replay_valid_batch"]
 
 
 @dataclass
@@ -91,6 +91,18 @@ def run_episodes(
             if success.all():
                 break
     return EpisodeResults(success=success, steps=steps, actions=actions, moves=moves)
+
+
+def replay_valid_batch(starts: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """The configurations ``(k, T + 1, n, 3)`` of ``k`` episodes replayed together from
+    ``starts (k, n, 3)`` by ``actions (k, T)``, one batched move per step. Unchecked, unlike
+    :func:`replay_states`: every action must be valid (no padding), as in episodes that never
+    reached their goal, e.g. the failures of :func:`run_episodes`."""
+    state, trajectory = starts, [starts]
+    for t in range(actions.shape[1]):
+        state = lattice.apply_actions(state, actions[:, t])
+        trajectory.append(state)
+    return torch.stack(trajectory, dim=1)
 
 
 def replay_states(start, actions, invalid_action: str = "raise") -> torch.Tensor:
