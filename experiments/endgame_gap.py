@@ -91,7 +91,7 @@ def summary(row: dict) -> list[str]:
         head += "; " + ", ".join(f"{rate:.0%} within {h} steps" for h, rate in within.items())
     lines = [head, "", "| step | bound (median) | search plan (median) | plan / bound (mean) | no plan |",
              "|---|---|---|---|---|"]
-    for step in row.get("steps", []):
+    for step in row.get("steps", []) if failures else []:  # nothing failed: nothing was searched
         at = [f["at"][str(step)] for f in failures]
         found = [a for a in at if a["plan"] is not None]
         ratio = statistics.fmean(a["plan"] / max(a["bound"], 1) for a in found) if found else float("nan")
