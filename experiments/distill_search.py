@@ -23,7 +23,10 @@ fine-tuning did not close that gap (docs/large-n.md). This closes it by imitatio
    policy goes wrong (``--pairs 0``: only there; at 50 modules the policy alone fails in the
    last stretch, where the search's plans are tens of moves, not hundreds);
    ``--also-modules`` does the same at other module counts (``--also-pairs`` each), into
-   the one network (module-factorised: no weight depends on n);
+   the one network (module-factorised: no weight depends on n); ``--displaced K`` adds ``K``
+   endgames a round at every size, goals with their most enclosed module moved out beside them
+   (``evaluation.displaced_module_pairs``: a goal cell walled in, to fill by a detour, the
+   endgame the policy loses at 50 modules), searched to at most ``DISPLACED_DEPTH`` moves;
 3. trains the actor by behaviour cloning (the masked actor's cross-entropy on the labelled
    moves; ``--epochs`` passes over the dataset, Adam at ``--lr``);
 4. measures the policy alone, sampled and loop-free, on fixed held-out pairs (``--eval-pairs``
@@ -62,11 +65,20 @@ from msrs_torchrl.checkpoint import (
 )
 from msrs_torchrl.config.cli import existing_file
 from msrs_torchrl.envs import MSRSEnv, default_max_steps
-from msrs_torchrl.evaluation import draw_pairs, replay_valid_batch, run_episodes
+from msrs_torchrl.evaluation import (
+    displaced_module_pairs,
+    draw_pairs,
+    replay_valid_batch,
+    run_episodes,
+)
 from msrs_torchrl.networks import actor_network
 from msrs_torchrl.training.demonstrations import behaviour_cloning_loss, search_planner
 
 STARTS = ("line", "random")
+
+#: The deepest search from a displaced-module endgame: their plans take a few to about a hundred
+#: moves (docs/large-n.md), and a search that finds none within the horizon would cost a full one.
+DISPLACED_DEPTH = 200
 
 
 def draw_mixed(n: int, count: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -202,6 +214,12 @@ def round_labels(actor, m: int, pairs: int, r: int, args: argparse.Namespace, ge
         info = {f"probe_{mode}_failed": count for mode, count in probe.items()}
     guide = copy.deepcopy(actor).eval()
     new, failed = labelled_plans(guide, starts, goals, args.beam, horizon)
+    if args.displaced and m >= 3:
+        endgames = displaced_module_pairs(m, args.displaced, generator)
+        more, more_failed = labelled_plans(guide, *endgames, args.beam, min(horizon, DISPLACED_DEPTH))
+        info |= {"displaced_no_plan": more_failed, "displaced_frames": int(more.shape[0])}
+        if more.shape[0]:  # an empty TensorDict has no keys to concatenate with
+            new = torch.cat([new, more]) if new.shape[0] else more
     return new, {"pairs_planned": int(starts.shape[0]), **info, "no_plan": failed, "new_frames": int(new.shape[0])}
 
 
@@ -215,7 +233,7 @@ def distilled_config(config: dict, args: argparse.Namespace) -> dict:
         distill = {"from": str(args.checkpoint), "dataset": None if args.dataset is None else str(args.dataset),
                    "pairs": args.pairs, "beam": args.beam, "epochs": args.epochs, "lr": args.lr,
                    "batch_size": args.batch_size, "seed": args.seed, "handover": args.handover,
-                   "also_modules": list(args.also_modules), "also_pairs": args.also_pairs}
+                   "also_modules": list(args.also_modules), "also_pairs": args.also_pairs, "displaced": args.displaced}
         if args.handover == "failures":
             distill |= {"probe_pairs": args.probe_pairs, "per_failure": args.per_failure, "failure_after": args.failure_after}
         if "distill" in config:
@@ -259,7 +277,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="the policy to start from (a factorised policy file or training checkpoint)")
     parser.add_argument("--out", type=Path, required=True, help="folder for policy.pt, best.pt, dataset.pt, history.json")
     parser.add_argument("--rounds", type=int, default=6)
-    parser.add_argument("--pairs", type=int, default=200, help="fresh pairs planned per round (half line, half random; 0 with --handover failures: the failures only)")
+    parser.add_argument("--pairs", type=int, default=200, help="fresh pairs planned per round (half line, half random; 0 with "
+                        "--handover failures or --displaced: those only)")
     parser.add_argument("--handover", choices=("play", "failures"), default="play",
                         help="play: plan from where the policy gets to in a random number of steps; failures: that, "
                              "and from configurations of the policy's failed episodes on --probe-pairs more pairs")
@@ -273,6 +292,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--also-modules", type=int, nargs="*", default=[],
                         help="smaller (or other) module counts distilled alongside --modules, line and random starts each")
     parser.add_argument("--also-pairs", type=int, default=50, help="fresh pairs per round at each --also-modules size")
+    parser.add_argument("--displaced", type=int, default=0,
+                        help="displaced-module endgames (a goal cell walled in) planned per round at every size")
     parser.add_argument("--beam", type=int, default=64)
     parser.add_argument("--epochs", type=int, default=3, help="passes over the whole dataset per round")
     parser.add_argument("--batch-size", type=int, default=256)
@@ -284,14 +305,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--time-limit-min", type=float, default=0, help="no new round after this many minutes (0: none)")
     parser.add_argument("--resume", action="store_true", help="go on from --out's policy.pt, dataset.pt and history.json")
     args = parser.parse_args(argv)
-    least_pairs = 0 if args.handover == "failures" else 1  # the failures alone can fill a round
+    least_pairs = 0 if args.handover == "failures" or args.displaced else 1  # the failures or endgames alone can fill a round
     if args.modules < 2 or min(args.rounds, args.beam, args.epochs, args.batch_size, args.eval_pairs,
                                args.probe_pairs, args.per_failure) < 1 or min(args.pairs, args.also_pairs) < least_pairs \
             or args.lr <= 0 or any(m < 2 or m == args.modules for m in args.also_modules) \
-            or not 0 <= args.failure_after <= 1:
+            or not 0 <= args.failure_after <= 1 or args.displaced < 0:
         parser.error("need --modules >= 2, --also-modules >= 2 and other than --modules, --lr > 0, "
                      "--rounds, --probe-pairs, --per-failure, --beam, --epochs, --batch-size, --eval-pairs >= 1, "
-                     "--pairs and --also-pairs >= 1 (>= 0 with --handover failures), --failure-after in [0, 1]")
+                     "--pairs and --also-pairs >= 1 (>= 0 with --handover failures or --displaced), --displaced >= 0, "
+                     "--failure-after in [0, 1]")
     torch.set_num_threads(args.threads)
     n, sizes = args.modules, [args.modules, *sorted(set(args.also_modules))]
     files = {name: args.out / f"{name}.pt" for name in ("policy", "best", "dataset", "optimizer")}

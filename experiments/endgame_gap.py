@@ -5,6 +5,8 @@ and how far the goal really is from there.
         --checkpoint pretrained/factorised20_mixed.pt --out docs/results-data/large_n/endgame_gap_50.json
     python experiments/endgame_gap.py --from-json docs/results-data/large_n/endgame_gap_50.json \
         --figure docs/figures/endgame_gap_50.png     # the table and figure of a saved run only
+    python experiments/endgame_gap.py --walls-figure docs/results-data/large_n/endgame_displaced_{20,30,50}.json \
+        --figure docs/figures/walled_in.png           # goals' walled-in cells and the policy on them, by n
 
 The policy plays ``--pairs`` line (or ``--start random``) -> growth pairs (``--seed`` + n, the
 pairs of ``large_n_planning.py``'s rows) alone, ``--mode`` loop-free by default, for the horizon
@@ -14,10 +16,20 @@ each horizon in ``success_within``). Each failed episode is replayed in one batc
 - its lower bound to the goal (``planning.moves_lower_bound``) every ``--every`` steps of its
   second half (where it comes closest; far from the goal the bound costs far more to compute):
   the lowest it reaches, and at which step;
+- the goal cells still empty at its end, each with its face neighbours in the goal (6: walled
+  in on every side, so no module can pivot into it before a wall moves away; 5: one way in);
 - from its configuration at each of ``--steps``, the policy search's plan to the goal (beam
   ``--beam``, then 4x): its length against the bound there. The bound counts each module's own
   distance, so a plan far longer than it means the last modules need long detours, not that the
   policy was a move or two away.
+
+``--control walked-back`` adds ``--control-pairs`` endgames not of the policy's making: growth
+goals walked back a few random moves (``evaluation.walked_back_pairs``, ``--walk-moves``);
+``--control displaced``: goals with their most enclosed module moved out beside them
+(``evaluation.displaced_module_pairs``), a bound of a move or two and a walled-in cell to fill.
+The policy plays them alone in the same mode for ``--control-horizon`` steps, and the search
+plans from them: its success there, overall and where the search's plan is at least 3 x the
+bound (the detours).
 
 Prints a Markdown table; ``--out`` writes it as JSON with every failed pair's record, and
 ``--figure`` (default: beside ``--out``, .png) draws each failed episode's bound over its second
@@ -35,10 +47,17 @@ from pathlib import Path
 
 import torch
 
+from msrs_torchrl import lattice
 from msrs_torchrl.checkpoint import atomic_write_text, load_policy
 from msrs_torchrl.config.cli import existing_file
 from msrs_torchrl.envs import default_max_steps
-from msrs_torchrl.evaluation import draw_pairs, replay_valid_batch, run_episodes
+from msrs_torchrl.evaluation import (
+    displaced_module_pairs,
+    draw_pairs,
+    replay_valid_batch,
+    run_episodes,
+    walked_back_pairs,
+)
 from msrs_torchrl.figures.style import plt, save_figure
 from msrs_torchrl.planning import moves_lower_bound
 from msrs_torchrl.training.demonstrations import search_planner
@@ -63,8 +82,13 @@ def measure(policy, n: int, pairs: int, start: str, mode: str, steps: list[int],
     flat = trajectory[:, sampled_at].flatten(0, 1)
     bounds = moves_lower_bound(flat, goals[failed].repeat_interleave(len(sampled_at), 0)).view(k, -1)
     at_start = moves_lower_bound(starts[failed], goals[failed])
+    # The goal cells still empty at the end, and how walled in each is (its face neighbours in the goal).
+    final, goal = trajectory[:, -1], goals[failed]
+    empty = ~(goal[:, :, None] == final[:, None]).all(-1).any(-1)  # (k, n)
+    walls = ((goal[:, :, None] - goal[:, None]).abs().sum(-1) == 1).sum(-1)
     records = [{"pair": int(i), "bound_start": int(at_start[j]), "bound_min": int(bounds[j].min()),
-                "step_at_min": int(sampled_at[bounds[j].argmin()]), "bounds_every": bounds[j].tolist(), "at": {}}
+                "step_at_min": int(sampled_at[bounds[j].argmin()]), "bounds_every": bounds[j].tolist(),
+                "empty_goal_cell_walls": walls[j][empty[j]].tolist(), "at": {}}
                for j, i in enumerate(failed.tolist())]
     planner = search_planner(policy, beam, horizon)
     for step in steps:
@@ -79,6 +103,30 @@ def measure(policy, n: int, pairs: int, start: str, mode: str, steps: list[int],
     return row
 
 
+def control(policy, kind: str, n: int, count: int, moves: tuple[int, int], horizon: int, mode: str, beam: int,
+            seed: int) -> dict:
+    """The control: the policy alone on ``count`` endgames of ``kind`` (``walked-back`` or
+    ``displaced``; goals ``seed`` + n + 1), and the search's plans from them."""
+    generator = torch.Generator().manual_seed(seed + n + 1)
+    if kind == "walked-back":
+        starts, goals = walked_back_pairs(n, count, generator, moves)
+    else:
+        starts, goals = displaced_module_pairs(n, count, generator)
+    result = run_episodes(policy, starts, goals, horizon, mode=mode, seed=seed)
+    bounds = moves_lower_bound(starts, goals).tolist()
+    plans = [len(plan) if plan else None for plan in search_planner(policy, beam, horizon)(starts, goals)]
+    solved = result.success.tolist()
+    detour = [i for i, (b, p) in enumerate(zip(bounds, plans, strict=True)) if p is not None and b and p >= 3 * b]
+    extra = {}
+    if kind == "displaced":  # how walled in the emptied cell is: its face neighbours in the goal
+        moved = (starts != goals).any(-1)  # (count, n): one module per pair, or none
+        cell = goals[torch.arange(count), moved.float().argmax(-1)]
+        extra["enclosure"] = (((goals - cell[:, None]).abs().sum(-1) == 1).sum(-1) * moved.any(-1)).tolist()
+    return {**extra, "kind": kind, "pairs": count, **({"moves": list(moves)} if kind == "walked-back" else {}), "horizon": horizon, "success": result.success_rate,
+            "bounds": bounds, "plans": plans, "solved": solved, "detours": len(detour),
+            "detour_success": statistics.fmean(solved[i] for i in detour) if detour else None}
+
+
 def summary(row: dict) -> list[str]:
     """Table lines: one per searched step (medians over the failed episodes)."""
     failures = row["failures"]
@@ -86,6 +134,10 @@ def summary(row: dict) -> list[str]:
             f"solved; the {row['failed']} failed episodes come within a median "
             f"{statistics.median(f['bound_min'] for f in failures) if failures else '-'} moves (bound) of the goal "
             f"in their second half, at step {statistics.median(f['step_at_min'] for f in failures) if failures else '-'} of {row['horizon']}")
+    walled = [max(f["empty_goal_cell_walls"]) for f in failures if f.get("empty_goal_cell_walls")]
+    if walled:  # runs before this record have none
+        head += (f"; {sum(w >= 5 for w in walled)} of {len(walled)} end with a goal cell empty that has 5 or 6 "
+                 f"face neighbours in the goal (walled in, or all but one side)")
     within = row.get("success_within", {})  # runs before --horizon have none
     if len(within) > 1:
         head += "; " + ", ".join(f"{rate:.0%} within {h} steps" for h, rate in within.items())
@@ -98,6 +150,23 @@ def summary(row: dict) -> list[str]:
         lines.append(f"| {step} | {statistics.median(a['bound'] for a in at)} | "
                      f"{statistics.median(a['plan'] for a in found) if found else '-'} | {ratio:.1f} | "
                      f"{len(at) - len(found)} |")
+    control = row.get("control")
+    if control:
+        found = [(b, p) for b, p in zip(control["bounds"], control["plans"], strict=True) if p is not None and b]
+        what = (f"goals walked back {control['moves'][0]}-{control['moves'][1]} random moves" if control["kind"] == "walked-back"
+                else "goals with their most enclosed module moved out beside them")
+        lines += ["", f"Control, {control['pairs']} {what}: the policy alone solves {control['success']:.0%} within {control['horizon']} steps; "
+                      f"bound median {statistics.median(control['bounds'])}, search plan median "
+                      f"{statistics.median(p for _, p in found) if found else '-'}, plan / bound (mean) "
+                      f"{statistics.fmean(p / b for b, p in found) if found else float('nan'):.1f}; "
+                      f"{control['detours']} with a plan >= 3 x the bound, "
+                      + (f"{control['detour_success']:.0%} of them solved" if control["detours"] else "none to count")]
+        if "enclosure" in control:
+            by = {}
+            for walls, solved in zip(control["enclosure"], control["solved"], strict=True):
+                by.setdefault(walls, []).append(solved)
+            lines.append("By the emptied cell's face neighbours in the goal: " + ", ".join(
+                f"{walls}: {sum(v)} of {len(v)} solved" for walls, v in sorted(by.items())))
     return lines
 
 
@@ -123,6 +192,41 @@ def figure(row: dict, out: Path) -> Path:
     return save_figure(fig, out)
 
 
+def walled_in_share(n: int, count: int = 1000, seed: int = 1) -> float:
+    """The share of ``count`` growth goals of ``n`` modules with a cell walled in on all six sides."""
+    goals = lattice.sample_goals("growth", n, count, torch.Generator().manual_seed(seed))
+    walls = ((goals[:, :, None] - goals[:, None]).abs().sum(-1) == 1).sum(-1)
+    return float((walls == 6).any(-1).double().mean())
+
+
+def walls_figure(rows: list[dict], out: Path) -> Path:
+    """Left: the share of growth goals with a cell walled in on all sides, against n. Right: the
+    policy alone on displaced-module endgames (saved ``--control displaced`` runs), by the
+    emptied cell's walls, against n."""
+    fig, (share, solved) = plt.subplots(1, 2, figsize=(9, 3.6))
+    sizes = [10, 14, 20, 30, 50]
+    share.plot(sizes, [100 * walled_in_share(n) for n in sizes], "o-", color="C0")
+    share.set(xlabel="modules", ylabel="% of growth goals", title="goals with a cell walled in on all sides", ylim=(0, 100))
+    rows = sorted(rows, key=lambda r: r["modules"])
+    for walls, colour in ((6, "C3"), (5, "C1")):
+        points = [(r["modules"], [ok for w, ok in zip(r["control"]["enclosure"], r["control"]["solved"], strict=True) if w == walls])
+                  for r in rows]
+        points = [(n, 100 * sum(v) / len(v), len(v)) for n, v in points if v]
+        solved.plot([n for n, _, _ in points], [rate for _, rate, _ in points], "o-", color=colour,
+                    label=f"emptied cell with {walls} walls")
+        for n, rate, k in points:
+            solved.annotate(f"{k}", (n, rate), textcoords="offset points", xytext=(4, 4), fontsize=7, color=colour)
+    solved.plot([r["modules"] for r in rows], [100 * r["control"]["success"] for r in rows], "s--", color="0.4",
+                label="all displaced-module endgames")
+    solved.set(xlabel="modules", ylabel="% solved by the policy alone", ylim=(0, 105),
+               title="a module moved out (endgames per point)")
+    solved.legend(fontsize=7)
+    for ax in (share, solved):
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return save_figure(fig, out)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--modules", type=int, default=50)
@@ -137,17 +241,35 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--every", type=int, default=10, help="steps between the bounds recorded along an episode")
     parser.add_argument("--beam", type=int, default=64)
     parser.add_argument("--seed", type=int, default=2024, help="the pairs: seed + n, as large_n_planning.py")
+    parser.add_argument("--control", choices=("walked-back", "displaced"), default=None,
+                        help="endgames not of the policy's making, played and searched beside its failures")
+    parser.add_argument("--control-pairs", type=int, default=100)
+    parser.add_argument("--walk-moves", type=int, nargs=2, default=(4, 40), metavar=("LOW", "HIGH"),
+                        help="--control walked-back: random moves back from the goal")
+    parser.add_argument("--control-horizon", type=int, default=200, help="steps per control episode")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=None, help="a JSON file of the row and every failed pair")
     parser.add_argument("--figure", type=Path, default=None, help="default: beside --out, .png")
     parser.add_argument("--from-json", type=existing_file, default=None, help="a saved --out: its table and figure only")
+    parser.add_argument("--walls-figure", type=existing_file, nargs="+", default=None, metavar="JSON",
+                        help="saved --control displaced runs (one per size): the walled-in cells figure to --figure only")
     args = parser.parse_args(argv)
     horizon = args.horizon or (default_max_steps(args.modules) if args.modules >= 2 else 0)
     steps = args.steps if args.steps is not None else [round(f * horizon) for f in (0.65, 0.8, 1.0)]
     if args.modules < 2 or args.pairs < 1 or args.every < 1 or args.beam < 1 or args.horizon < 0 \
-            or not all(0 <= s <= horizon for s in steps):
-        parser.error(f"need --modules >= 2, --pairs, --every, --beam >= 1, --horizon >= 0 and --steps within "
-                     f"0..{horizon} (the horizon)")
+            or not all(0 <= s <= horizon for s in steps) or args.control_pairs < 1 or args.control_horizon < 1 \
+            or not 0 <= args.walk_moves[0] <= args.walk_moves[1]:
+        parser.error(f"need --modules >= 2, --pairs, --every, --beam, --control-pairs, --control-horizon >= 1, --horizon >= 0, "
+                     f"--steps within 0..{horizon} (the horizon) and 0 <= --walk-moves LOW <= HIGH")
+    if args.walls_figure is not None:
+        try:
+            rows = [json.loads(path.read_text()) for path in args.walls_figure]
+            if not all(row.get("control", {}).get("kind") == "displaced" for row in rows):
+                raise ValueError("no --control displaced in it")
+            print(f"wrote {walls_figure(rows, args.figure or Path('walled_in.png'))}")
+        except (ValueError, KeyError, TypeError) as error:
+            parser.exit(2, f"endgame_gap.py: error: --walls-figure: not --control displaced runs of this script ({error})\n")
+        return 0
     if args.from_json is not None:
         try:
             row = json.loads(args.from_json.read_text())
@@ -164,6 +286,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.exit(2, f"endgame_gap.py: error: {error}\n")
     row = measure(policy, args.modules, args.pairs, args.start, args.mode, steps, args.every, args.beam, args.seed,
                   horizon)
+    if args.control is not None:
+        row["control"] = control(policy, args.control, args.modules, args.control_pairs, tuple(args.walk_moves),
+                                 args.control_horizon, args.mode, args.beam, args.seed)
     row["checkpoint"] = str(args.checkpoint)
     print("\n".join(summary(row)))
     if args.out is not None:

@@ -172,3 +172,17 @@ def test_a_policy_of_another_size_is_one_line_and_status_2(ds, tmp_path, capsys)
         err = capsys.readouterr().err
         assert stop.value.code == 2 and "trained for 4 modules" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "run").exists()
+
+
+def test_displaced_endgames_add_their_plans_each_round_at_every_size(ds, tmp_path):
+    out = tmp_path / "displaced"
+    assert ds.main(["--modules", "8", "--also-modules", "6", "--also-pairs", "0", "--checkpoint", str(CHECKPOINT),
+                    "--out", str(out), "--pairs", "2", "--displaced", "3", "--eval-pairs", "2", "--epochs", "1",
+                    "--beam", "8", "--rounds", "1"]) == 0
+    row = json.loads((out / "history.json").read_text())["rounds"][1]
+    for prefix in ("", "m6_"):
+        # the displaced endgames' states are in the round's new frames, on top of the pairs' plans
+        assert 0 < row[f"{prefix}displaced_frames"] <= row[f"{prefix}new_frames"]
+        assert row[f"{prefix}displaced_no_plan"] == 0
+    data = torch.load(out / "dataset.pt", weights_only=False)
+    assert data[8].shape[0] == row["frames"] and data[6].shape[0] == row["m6_frames"]

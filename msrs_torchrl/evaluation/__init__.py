@@ -2,7 +2,7 @@
 
 * :mod:`.rollout` -- :func:`run_episodes` (one episode per start/goal pair, batched) and
   :func:`replay_states` (one episode, checked) and :func:`replay_valid_batch` (many, valid moves);
-* :mod:`.pairs` -- :func:`draw_pairs` and :func:`load_pairs_file`;
+* :mod:`.pairs` -- :func:`draw_pairs`, :func:`walked_back_pairs`, :func:`displaced_module_pairs` and :func:`load_pairs_file`;
 * :mod:`.statistics` -- confidence intervals and per-mode summaries;
 * :mod:`.protocol` -- :func:`evaluate_policy`, the paper's test protocol next to the exact planner;
 * :mod:`.report` -- :func:`format_table`, the terminal table;
@@ -10,7 +10,12 @@
 * :mod:`.sweep` -- :func:`summarise_sweep`, a multirun's runs evaluated and grouped in one table.
 """
 
-from msrs_torchrl.evaluation.pairs import draw_pairs, load_pairs_file
+from msrs_torchrl.evaluation.pairs import (
+    displaced_module_pairs,
+    draw_pairs,
+    load_pairs_file,
+    walked_back_pairs,
+)
 from msrs_torchrl.evaluation.protocol import EVALUATION_FORMAT, OptimalLengths, evaluate_policy
 from msrs_torchrl.evaluation.report import format_table
 from msrs_torchrl.evaluation.rollout import (
@@ -26,8 +31,10 @@ __all__ = [
     "EpisodeResults",
     "replay_states",
     "replay_valid_batch",
+    "displaced_module_pairs",
     "draw_pairs",
     "load_pairs_file",
+    "walked_back_pairs",
     "evaluate_policy",
     "OptimalLengths",
     "EVALUATION_FORMAT",

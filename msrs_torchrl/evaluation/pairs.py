@@ -10,7 +10,7 @@ import torch
 
 from msrs_torchrl import lattice
 
-__all__ = ["draw_pairs", "load_pairs_file"]
+__all__ = ["displaced_module_pairs", "draw_pairs", "load_pairs_file", "walked_back_pairs"]
 
 
 def draw_pairs(num_modules: int, count: int, generator: torch.Generator, goal_sampler: str = "growth",
@@ -19,6 +19,76 @@ def draw_pairs(num_modules: int, count: int, generator: torch.Generator, goal_sa
     its start), as int64 ``(count, n, 3)`` each."""
     starts = lattice.sample_starts(start, num_modules, count, generator)
     goals = lattice.sample_goals(goal_sampler, num_modules, count, generator, avoid=starts)
+    return starts, goals
+
+
+def walked_back_pairs(num_modules: int, count: int, generator: torch.Generator, moves: tuple[int, int] = (4, 40),
+                      stay: float = 0.8, goal_sampler: str = "growth") -> tuple[torch.Tensor, torch.Tensor]:
+    """``count`` goals from ``goal_sampler``, each with a start a few valid moves away: the goal
+    walked back a uniform ``moves[0]`` to ``moves[1]`` random moves (pivots are reversible, so
+    the walk backwards is a plan of that many moves at most). Each move keeps the module of the
+    move before with probability ``stay`` (when it can still move), so a walk tends to carry
+    one or two modules around the cluster: the endgame where a module needs a detour to its
+    cell. A walk that comes back to its goal is left as it is. Returns int64 ``(count, n, 3)``
+    starts and goals, module 0 at the origin, every move drawn in one batched step."""
+    low, high = moves
+    if not 0 <= low <= high or not 0 <= stay <= 1:
+        raise ValueError(f"walked_back_pairs: need 0 <= moves[0] <= moves[1] and stay in [0, 1], got {moves}, {stay}")
+    goals = lattice.sample_goals(goal_sampler, num_modules, count, generator)  # the origin (module 0) first
+    positions = goals.clone()
+    length = torch.randint(low, high + 1, (count,), generator=generator)
+    rows = torch.arange(count)
+    module = torch.zeros(count, dtype=torch.int64)
+    for t in range(int(length.max()) if count else 0):
+        mask = lattice.valid_action_mask(positions)[:, :-1].reshape(count, num_modules, lattice.MOVES_PER_MODULE)
+        can = mask.any(-1)  # (count, n): modules with a valid move
+        keep = (torch.rand(count, generator=generator) < stay) & can[rows, module] & (t > 0)
+        module = torch.where(keep, module, torch.multinomial(can.float() + ~can.any(-1, keepdim=True), 1,
+                                                             generator=generator).squeeze(-1))
+        moves_of = mask[rows, module]
+        move = torch.multinomial(moves_of.float() + ~moves_of.any(-1, keepdim=True), 1, generator=generator).squeeze(-1)
+        action = module * lattice.MOVES_PER_MODULE + move
+        moving = (t < length) & moves_of.any(-1)
+        positions = lattice.apply_actions(positions, torch.where(moving, action, lattice.noop_action(num_modules)))
+    return positions, goals
+
+
+#: The six face steps.
+_FACES = torch.tensor([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
+
+
+def displaced_module_pairs(num_modules: int, count: int, generator: torch.Generator, reach: int = 3,
+                           goal_sampler: str = "growth") -> tuple[torch.Tensor, torch.Tensor]:
+    """``count`` goals from ``goal_sampler``, each with a start that differs in one module: the
+    goal's most enclosed module (the most face neighbours; ties at random) among those whose
+    removal leaves the rest connected, moved to an empty cell beside the rest at most ``reach``
+    (Manhattan) from its own. The bound says a move or two, but the empty cell is walled in
+    by its neighbours, so the finish is a detour: the endgame the policy leaves itself at 50
+    modules (``docs/large-n.md``). Module 0 stays at the origin; where no such cell exists the
+    start is the goal itself. Returns int64 ``(count, n, 3)`` starts and goals, one batched
+    draw."""
+    if num_modules < 3 or reach < 2:
+        raise ValueError(f"displaced_module_pairs: need num_modules >= 3 and reach >= 2, got {num_modules}, {reach}")
+    n = num_modules
+    goals = lattice.sample_goals(goal_sampler, n, count, generator)  # the origin (module 0) first
+    rows = torch.arange(count)
+    apart = (goals[:, :, None] - goals[:, None]).abs().sum(-1)  # (count, n, n)
+    degree = (apart == 1).sum(-1).float()
+    movable = ~lattice.cut_modules(goals)
+    movable[:, 0] = False  # module 0 is the frame's origin
+    noise = torch.rand(count, n, generator=generator)  # ties at random, below one neighbour
+    pick = torch.where(movable, degree + noise, -1.0).argmax(-1)  # (count,)
+    removed = goals[rows, pick]  # (count, 3)
+    # Candidate cells: a face step from a module that stays, empty, within reach of the removed cell.
+    candidates = (goals[:, :, None] + _FACES).reshape(count, 6 * n, 3)
+    beside = torch.arange(n).repeat_interleave(6)[None] != pick[:, None]  # not a step from the removed module
+    occupied = (candidates[:, :, None] == goals[:, None]).all(-1)  # (count, 6n, n)
+    distance = (candidates - removed[:, None]).abs().sum(-1)  # 0: the removed cell itself
+    ok = beside & ~occupied.any(-1) & (distance >= 1) & (distance <= reach)
+    choice = torch.multinomial(ok.float() + ~ok.any(-1, keepdim=True), 1, generator=generator).squeeze(-1)
+    starts = goals.clone()
+    found = ok.any(-1) & movable.any(-1)
+    starts[rows[found], pick[found]] = candidates[rows, choice][found]
     return starts, goals
 
 
