@@ -85,7 +85,7 @@ def measure(policy, n: int, pairs: int, start: str, mode: str, steps: list[int],
     # The goal cells still empty at the end, and how walled in each is (its face neighbours in the goal).
     final, goal = trajectory[:, -1], goals[failed]
     empty = ~(goal[:, :, None] == final[:, None]).all(-1).any(-1)  # (k, n)
-    walls = ((goal[:, :, None] - goal[:, None]).abs().sum(-1) == 1).sum(-1)
+    walls = lattice.face_neighbour_counts(goal)
     records = [{"pair": int(i), "bound_start": int(at_start[j]), "bound_min": int(bounds[j].min()),
                 "step_at_min": int(sampled_at[bounds[j].argmin()]), "bounds_every": bounds[j].tolist(),
                 "empty_goal_cell_walls": walls[j][empty[j]].tolist(), "at": {}}
@@ -117,14 +117,16 @@ def control(policy, kind: str, n: int, count: int, moves: tuple[int, int], horiz
     plans = [len(plan) if plan else None for plan in search_planner(policy, beam, horizon)(starts, goals)]
     solved = result.success.tolist()
     detour = [i for i, (b, p) in enumerate(zip(bounds, plans, strict=True)) if p is not None and b and p >= 3 * b]
-    extra = {}
-    if kind == "displaced":  # how walled in the emptied cell is: its face neighbours in the goal
+    row = {"kind": kind, "pairs": count, "horizon": horizon, "success": result.success_rate, "bounds": bounds,
+           "plans": plans, "solved": solved, "detours": len(detour),
+           "detour_success": statistics.fmean(solved[i] for i in detour) if detour else None}
+    if kind == "walked-back":
+        row["moves"] = list(moves)
+    else:  # how walled in the emptied cell is: its face neighbours in the goal (0: nothing moved)
         moved = (starts != goals).any(-1)  # (count, n): one module per pair, or none
-        cell = goals[torch.arange(count), moved.float().argmax(-1)]
-        extra["enclosure"] = (((goals - cell[:, None]).abs().sum(-1) == 1).sum(-1) * moved.any(-1)).tolist()
-    return {**extra, "kind": kind, "pairs": count, **({"moves": list(moves)} if kind == "walked-back" else {}), "horizon": horizon, "success": result.success_rate,
-            "bounds": bounds, "plans": plans, "solved": solved, "detours": len(detour),
-            "detour_success": statistics.fmean(solved[i] for i in detour) if detour else None}
+        walls = lattice.face_neighbour_counts(goals)[torch.arange(count), moved.float().argmax(-1)]
+        row["enclosure"] = (walls * moved.any(-1)).tolist()
+    return row
 
 
 def summary(row: dict) -> list[str]:
@@ -195,8 +197,7 @@ def figure(row: dict, out: Path) -> Path:
 def walled_in_share(n: int, count: int = 1000, seed: int = 1) -> float:
     """The share of ``count`` growth goals of ``n`` modules with a cell walled in on all six sides."""
     goals = lattice.sample_goals("growth", n, count, torch.Generator().manual_seed(seed))
-    walls = ((goals[:, :, None] - goals[:, None]).abs().sum(-1) == 1).sum(-1)
-    return float((walls == 6).any(-1).double().mean())
+    return float((lattice.face_neighbour_counts(goals) == 6).any(-1).double().mean())
 
 
 def walls_figure(rows: list[dict], out: Path) -> Path:

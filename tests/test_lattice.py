@@ -446,3 +446,12 @@ def test_proposal_probabilities_of_all_shapes_sum_to_one(n, base):
     steps = lattice.cell_keys(lattice.FACES) - lattice.cell_keys(torch.zeros(3, dtype=torch.int64))
     total = uniform._log_proposal_weight(keys, base, steps).exp().sum()
     assert float(total) == pytest.approx(len(lattice.all_shapes(base)), rel=1e-9)
+
+
+def test_face_neighbour_counts_wall_in_the_centre_of_a_cube():
+    from msrs_torchrl.lattice import face_neighbour_counts
+    cube = torch.tensor([[x, y, z] for x in range(3) for y in range(3) for z in range(3)])
+    counts = face_neighbour_counts(cube[None])[0]
+    by_cell = {tuple(c): int(k) for c, k in zip(cube.tolist(), counts, strict=True)}
+    assert by_cell[(1, 1, 1)] == 6 and by_cell[(0, 0, 0)] == 3 and by_cell[(1, 0, 0)] == 4 and by_cell[(1, 1, 0)] == 5
+    assert face_neighbour_counts(cube).shape == (27,)  # no batch dimension works too

@@ -28,8 +28,8 @@ def walked_back_pairs(num_modules: int, count: int, generator: torch.Generator, 
     walked back a uniform ``moves[0]`` to ``moves[1]`` random moves (pivots are reversible, so
     the walk backwards is a plan of that many moves at most). Each move keeps the module of the
     move before with probability ``stay`` (when it can still move), so a walk tends to carry
-    one or two modules around the cluster: the endgame where a module needs a detour to its
-    cell. A walk that comes back to its goal is left as it is. Returns int64 ``(count, n, 3)``
+    one or two modules around the cluster (few of these endgames need a detour, though: 2 of
+    100 at 50 modules, docs/large-n.md). A walk that comes back to its goal is left as it is. Returns int64 ``(count, n, 3)``
     starts and goals, module 0 at the origin, every move drawn in one batched step."""
     low, high = moves
     if not 0 <= low <= high or not 0 <= stay <= 1:
@@ -53,8 +53,8 @@ def walked_back_pairs(num_modules: int, count: int, generator: torch.Generator, 
     return positions, goals
 
 
-#: The six face steps.
-_FACES = torch.tensor([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
+#: The six face steps as +x, -x, +y, -y, +z, -z (the order the samples were drawn in).
+_FACES = lattice.FACES[[0, 5, 1, 4, 2, 3]]
 
 
 def displaced_module_pairs(num_modules: int, count: int, generator: torch.Generator, reach: int = 3,
@@ -72,8 +72,7 @@ def displaced_module_pairs(num_modules: int, count: int, generator: torch.Genera
     n = num_modules
     goals = lattice.sample_goals(goal_sampler, n, count, generator)  # the origin (module 0) first
     rows = torch.arange(count)
-    apart = (goals[:, :, None] - goals[:, None]).abs().sum(-1)  # (count, n, n)
-    degree = (apart == 1).sum(-1).float()
+    degree = lattice.face_neighbour_counts(goals).float()
     movable = ~lattice.cut_modules(goals)
     movable[:, 0] = False  # module 0 is the frame's origin
     noise = torch.rand(count, n, generator=generator)  # ties at random, below one neighbour

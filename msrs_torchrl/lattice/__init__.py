@@ -18,7 +18,7 @@ Everything is importable from here: ``from msrs_torchrl import lattice; lattice.
 """
 
 from msrs_torchrl.lattice.distance import assignment_distance, matches_goal
-from msrs_torchrl.lattice.geometry import origin_first
+from msrs_torchrl.lattice.geometry import face_neighbour_counts, origin_first
 from msrs_torchrl.lattice.moves import (
     FACES,
     MAX_MODULES,
@@ -67,6 +67,7 @@ __all__ = [
     "GOAL_SAMPLER_REGISTRY",
     "START_SAMPLER_REGISTRY",
     "origin_first",
+    "face_neighbour_counts",
     "sample_goals",
     "sample_starts",
     "line_configuration",

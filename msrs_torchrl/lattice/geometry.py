@@ -103,6 +103,12 @@ def origin_first(cells: torch.Tensor) -> torch.Tensor:
     return cells.gather(-2, order[..., None].expand(*order.shape, 3))
 
 
+def face_neighbour_counts(cells: torch.Tensor) -> torch.Tensor:
+    """How many of the other cells share a face with each of ``cells (*batch, n, 3)``,
+    ``(*batch, n)`` int64 (6: a cell walled in on every side)."""
+    return ((cells[..., :, None, :] - cells[..., None, :, :]).abs().sum(-1) == 1).sum(-1)
+
+
 def flatten_batch(positions: torch.Tensor):
     """``(*batch, n, 3) -> ((B, n, 3), batch)``."""
     batch_shape = positions.shape[:-2]
