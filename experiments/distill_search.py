@@ -223,22 +223,30 @@ def round_labels(actor, m: int, pairs: int, r: int, args: argparse.Namespace, ge
     return new, {"pairs_planned": int(starts.shape[0]), **info, "no_plan": failed, "new_frames": int(new.shape[0])}
 
 
-def distilled_config(config: dict, args: argparse.Namespace) -> dict:
+def distilled_config(config: dict, args: argparse.Namespace, next_round: int = 1) -> dict:
     """The starting policy's config, saying what this run trained on: line and random starts
     (``env.start: mixed``) at ``--modules``, and the distillation's settings (``distill``; a
     run from a policy distilled before keeps that one's under ``distill.previous``). A resumed
-    run's policy file says it already, and is kept as it is."""
+    run's policy file says it already; settings this command changes are added to
+    ``distill.resumed``, each with the round ``from`` which they hold."""
     config = copy.deepcopy(config)
+    distill = {"from": str(args.checkpoint), "dataset": None if args.dataset is None else str(args.dataset),
+               "pairs": args.pairs, "beam": args.beam, "epochs": args.epochs, "lr": args.lr,
+               "batch_size": args.batch_size, "seed": args.seed, "handover": args.handover,
+               "also_modules": list(args.also_modules), "also_pairs": args.also_pairs, "displaced": args.displaced}
+    if args.handover == "failures":
+        distill |= {"probe_pairs": args.probe_pairs, "per_failure": args.per_failure, "failure_after": args.failure_after}
     if not args.resume:
-        distill = {"from": str(args.checkpoint), "dataset": None if args.dataset is None else str(args.dataset),
-                   "pairs": args.pairs, "beam": args.beam, "epochs": args.epochs, "lr": args.lr,
-                   "batch_size": args.batch_size, "seed": args.seed, "handover": args.handover,
-                   "also_modules": list(args.also_modules), "also_pairs": args.also_pairs, "displaced": args.displaced}
-        if args.handover == "failures":
-            distill |= {"probe_pairs": args.probe_pairs, "per_failure": args.per_failure, "failure_after": args.failure_after}
         if "distill" in config:
             distill["previous"] = config["distill"]
         config["distill"] = distill
+    else:
+        held = dict(config["distill"])  # the run's first settings, then each resumption's changes
+        for change in held.get("resumed", []):
+            held |= change
+        changed = {k: v for k, v in distill.items() if k not in ("from", "dataset") and held.get(k) != v}
+        if changed:
+            config["distill"]["resumed"] = [*config["distill"].get("resumed", []), {"from_round": next_round, **changed}]
     config["env"].update(num_modules=args.modules, start="mixed", goal_sampler="growth",
                          max_steps=default_max_steps(args.modules))
     config["seed"] = args.seed
@@ -343,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
             policy_from_state(state, args.checkpoint, num_modules=m)
     except ValueError as error:  # a policy of another size (an MLP serves its own n only)
         parser.exit(2, f"distill_search.py: error: {error}\n")
-    state = {**state, "config": distilled_config(state["config"], args)}
+    state = {**state, "config": distilled_config(state["config"], args, next_round=len(history["rounds"]))}
     optimizer = torch.optim.Adam(actor_network(actor).parameters(), lr=args.lr)
     if args.resume and files["optimizer"].is_file():
         optimizer.load_state_dict(torch.load(files["optimizer"], weights_only=False))

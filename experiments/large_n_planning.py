@@ -11,8 +11,9 @@ grown shapes, relabelled; goals grown at random, seeded) and the horizon
 ``msrs_torchrl.envs.default_max_steps(n)``:
 
 - *policy alone*: one batched episode per pair in ``MSRSEnv``, sampled and loop-free greedy
-  (``msrs_torchrl.evaluation.run_episodes``), each success rate with its 95% Wilson interval
-  (``success_ci95``); time per plan is the batch's time over the pairs;
+  (``msrs_torchrl.evaluation.run_episodes``; ``--guarded``: also the guarded mode, loop-free
+  that walls in no empty goal cell where it need not), each success rate with its 95% Wilson
+  interval (``success_ci95``); time per plan is the batch's time over the pairs;
 - *policy search*: :func:`msrs_torchrl.planning.policy_search` on the first ``--search-goals``
   pairs, one at a time (latency), at ``--beam`` (once more at 4x the width where that finds
   nothing), at most the horizon of moves: success, time per plan (median, max);
@@ -62,7 +63,8 @@ def policy_alone(policy, starts, goals, bounds, max_steps: int, mode: str, seed:
     ratios = (result.moves[ok].double() / bounds[ok].double()).tolist()
     return {"success": float(ok.double().mean()), "success_ci95": list(wilson_interval(int(ok.sum()), len(ok))),
             "moves_mean": _mean(result.moves[ok].double().tolist()),
-            "moves_over_bound": _mean(ratios), "s_per_plan": seconds / len(starts)}
+            "moves_over_bound": _mean(ratios), "s_per_plan": seconds / len(starts),
+            "solved": ok.int().tolist()}  # per pair, for paired comparisons of modes and policies
 
 
 def search_summary(plans: list[dict], pairs: int) -> dict:
@@ -126,8 +128,9 @@ def retry_deeper(policy, starts, goals, plans: list[dict], beam: int, depth: int
 
 
 def measure(policy_file: Path, n: int, goals: int, search_goals: int, beam: int, start: str, seed: int,
-            previous: dict | None = None, on_row=None, retry_depth: int = 0) -> dict:
-    """One row: the policy alone on ``goals`` pairs, then search on the first ``search_goals``.
+            previous: dict | None = None, on_row=None, retry_depth: int = 0, guarded: bool = False) -> dict:
+    """One row: the policy alone on ``goals`` pairs (``guarded``: in the guarded mode too), then
+    search on the first ``search_goals``.
     ``previous``: this row from a stopped run of the same settings: its results are kept and
     its searched pairs are not searched again. ``on_row(row)`` after every plan."""
     policy = load_policy(policy_file, num_modules=n)
@@ -137,8 +140,9 @@ def measure(policy_file: Path, n: int, goals: int, search_goals: int, beam: int,
     row = {"modules": n, "start": start, "pairs": goals, "max_steps": max_steps,
            "bound_mean": float(bounds.double().mean()), "checkpoint": str(policy_file), "seed": seed,
            "search_beam": beam, "search": None}
-    for mode in ("sampled", "loop_free"):
-        row[mode] = previous[mode] if previous else policy_alone(policy, starts, targets, bounds, max_steps, mode, seed)
+    for mode in ("sampled", "loop_free", "guarded") if guarded else ("sampled", "loop_free"):
+        row[mode] = previous[mode] if previous and mode in previous else \
+            policy_alone(policy, starts, targets, bounds, max_steps, mode, seed)
     k = min(search_goals, goals)
     if on_row is not None:  # the policy-alone results, before the (long) search
         on_row(row)
@@ -196,16 +200,20 @@ def _ratio(value) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| modules | start | bound (mean) | sampled (95% interval) | loop-free (95% interval) | moves / bound (loop-free) | policy s/plan "
+    guarded = any("guarded" in r for r in rows)  # a column only where some row measured it
+    lines = ["| modules | start | bound (mean) | sampled (95% interval) | loop-free (95% interval) "
+             + ("| guarded (95% interval) " if guarded else "") + "| moves / bound (loop-free) | policy s/plan "
              "| search | search moves / bound | search s/plan (median, max) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if guarded else "")]
     for r in rows:
         s = r["search"]
         search_cols = ("–", "–", "–") if s is None else (
             f"{_pct(s['success'])} of {s['pairs']}", _ratio(s["moves_over_bound"]), f"{s['s_median']:.2f}, {s['s_max']:.2f}")
         lines.append(
             f"| {r['modules']} | {r['start']} | {r['bound_mean']:.1f} | {_rate(r['sampled'], r['pairs'])} "
-            f"| {_rate(r['loop_free'], r['pairs'])} | {_ratio(r['loop_free']['moves_over_bound'])} "
+            f"| {_rate(r['loop_free'], r['pairs'])} "
+            + ((f"| {_rate(r['guarded'], r['pairs'])} " if "guarded" in r else "| – ") if guarded else "")
+            + f"| {_ratio(r['loop_free']['moves_over_bound'])} "
             f"| {r['loop_free']['s_per_plan']:.3f} | {' | '.join(search_cols)} |"
         )
     return "\n".join(lines)
@@ -249,6 +257,8 @@ def main() -> None:
                         help="keep --out's rows of the same settings and search only the pairs not yet searched")
     parser.add_argument("--retry-depth", type=int, default=0,
                         help="search the pairs that found no plan within the horizon again, up to this many moves")
+    parser.add_argument("--guarded", action="store_true",
+                        help="the policy alone in the guarded mode too (loop-free, walling in no empty goal cell)")
     parser.add_argument("--figure", type=Path, default=None, help="default: beside --out, .png")
     parser.add_argument("--from-json", type=existing_file, nargs="+", default=None,
                         help="measure nothing: the table and the figure of the rows in these files (earlier --out)")
@@ -284,7 +294,7 @@ def main() -> None:
 
         # measure() writes the row after the policy alone and after every plan, the last one included
         rows.append(measure(args.checkpoint, n, args.goals, args.search_goals, args.beam, args.start, args.seed,
-                            previous=previous, on_row=write, retry_depth=args.retry_depth))
+                            previous=previous, on_row=write, retry_depth=args.retry_depth, guarded=args.guarded))
         print(f"{n} modules done: {json.dumps({k: v for k, v in rows[-1].items() if k != 'search_plans'})}", flush=True)
     print(table(rows))
     target = args.figure or (args.out.with_suffix(".png") if args.out else None)

@@ -112,6 +112,10 @@ MODELS: tuple[PretrainedModel, ...] = (
     # factorised20_paper.pt's actor distilled from its own policy search (experiments/distill_search.py),
     # then from its failures, at 20 modules and at 4, 6, 8 and 10 in the same network
     _model("factorised20_mixed.pt", "factorised", (4, 6, 8, 10, 14, 20), "mixed", 5,
+           {"paper": (4, 6, 8, 10, 20, 50)}),
+    # At 20 by its search (500 of 500, 1.0511 x the bound against 1.0518); at 50 no model is
+    # served (plan() searches there: no search was measured with it, and 100 plans take hours).
+    _model("factorised50_mixed.pt", "factorised", (4, 6, 8, 10, 14, 20, 30, 50), "mixed", 15,
            {"paper": (4, 6, 8, 10, 20, 50)}, {"paper": (20,)}),
 )
 

@@ -82,6 +82,8 @@ def test_a_run_writes_a_policy_file_and_resumes(ds, tmp_path, capsys):
     config = load_policy(out / "policy.pt").config  # says what it was trained on, and how
     assert config["env"]["start"] == "mixed" and config["env"]["num_modules"] == 4
     assert config["distill"]["rounds"] == 3 and config["distill"]["from"] == str(CHECKPOINT)
+    # the first settings kept, what the resumed command changed from the round it holds
+    assert config["distill"]["lr"] == 1e-4 and config["distill"]["resumed"] == [{"from_round": 3, "lr": 5e-5}]
     with pytest.raises(SystemExit) as stop:
         ds.main([*args, "--out", str(tmp_path / "none"), "--resume"])
     assert stop.value.code == 2 and "missing" in capsys.readouterr().err

@@ -455,3 +455,40 @@ def test_face_neighbour_counts_wall_in_the_centre_of_a_cube():
     by_cell = {tuple(c): int(k) for c, k in zip(cube.tolist(), counts, strict=True)}
     assert by_cell[(1, 1, 1)] == 6 and by_cell[(0, 0, 0)] == 3 and by_cell[(1, 0, 0)] == 4 and by_cell[(1, 1, 0)] == 5
     assert face_neighbour_counts(cube).shape == (27,)  # no batch dimension works too
+
+
+def _destinations_of_valid_actions(positions):
+    """Per configuration, the set of cells some valid action of modules 1 to n - 1 moves a module
+    into (module 0's moves shift the frame, which follows it)."""
+    mask = lattice.valid_action_mask(positions)
+    mask[:, : lattice.MOVES_PER_MODULE] = False
+    out = []
+    for row, valid in zip(positions, mask, strict=True):
+        actions = valid.nonzero().squeeze(-1)
+        after = lattice.apply_actions(row.expand(len(actions), -1, -1), actions)
+        out.append({tuple(c) for c in after.reshape(-1, 3).tolist()} - {tuple(c) for c in row.tolist()})
+    return out
+
+
+def test_no_move_enters_a_walled_in_cell():
+    """walled_in_cells counts the empty cells with six occupied face neighbours: by the move
+    rules no valid action ends in one (every valid action tried)."""
+    from msrs_torchrl.evaluation import displaced_module_pairs
+    cube = [(x, y, z) for x in range(3) for y in range(3) for z in range(3)]
+    hollow = torch.tensor([c for c in cube if c != (1, 1, 1)] + [(3, 1, 1)])[None]  # 27 modules
+    goal = torch.tensor(cube)[None]
+    assert lattice.walled_in_cells(hollow, goal).tolist() == [1]
+    assert (1, 1, 1) not in _destinations_of_valid_actions(hollow)[0]
+    opened = hollow.clone()
+    opened[0, cube.index((1, 1, 2)) - 1] = torch.tensor([1, 1, 3])  # a wall lifted: the centre has a way in
+    assert lattice.walled_in_cells(opened, goal).tolist() == [0] and lattice.walled_in_cells(goal, goal).tolist() == [0]
+    # Goals with their most enclosed module moved out: where its cell is walled in, no way back.
+    starts, goals = displaced_module_pairs(50, 6, torch.Generator().manual_seed(0))
+    walled = lattice.walled_in_cells(starts, goals)
+    assert (walled > 0).sum() >= 3  # most of them at 50 modules
+    faces = lattice.FACES.tolist()
+    for start, goal_cells, destinations, count in zip(starts, goals, _destinations_of_valid_actions(starts), walled, strict=True):
+        occupied = {tuple(c) for c in start.tolist()}
+        empty = [tuple(c) for c in goal_cells.tolist() if tuple(c) not in occupied]
+        enclosed = [c for c in empty if all((c[0] + f[0], c[1] + f[1], c[2] + f[2]) in occupied for f in faces)]
+        assert len(enclosed) == int(count) and not destinations & set(enclosed)

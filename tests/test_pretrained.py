@@ -155,6 +155,21 @@ def test_pretrained_twenty_module_distilled_policy():
     assert msrs_torchrl.run_episodes(policy, starts, goals, 160, mode="loop_free", seed=5).success_rate >= 0.85
 
 
+def test_pretrained_fifty_module_distilled_policy():
+    """pretrained/factorised50_mixed.pt (factorised20_mixed.pt distilled on displaced-module
+    endgames at 20, 30 and 50 modules): measured 64% loop-free and 74% guarded on the 100 line ->
+    growth goals of the 50-module row, against 54% and 58% (docs/large-n.md). Sixteen seeded
+    displaced-module endgames at 50 modules, 60 steps, guarded: 7 solved (factorised20_mixed.pt:
+    6). Deterministic: a floor against regression, not against noise."""
+    from msrs_torchrl.evaluation import displaced_module_pairs
+
+    torch.set_num_threads(1)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised50_mixed.pt")
+    assert policy.num_modules == 50 and policy.config["distill"]["also_modules"] == [20, 30]
+    assert policy.config["distill"]["resumed"] == [{"from_round": 3, "displaced": 80}]
+    starts, goals = displaced_module_pairs(50, 16, torch.Generator().manual_seed(123))
+    assert msrs_torchrl.run_episodes(policy, starts, goals, 60, mode="guarded", seed=5).success_rate >= 6 / 16
+
 @pytest.mark.parametrize("modules", [4, 6, 8, 10])
 def test_pretrained_twenty_module_distilled_policy_at_smaller_sizes(modules):
     """The same file at 4 to 10 modules, sampled, 60 seeded line -> growth goals: measured 100,

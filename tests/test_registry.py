@@ -35,7 +35,7 @@ EXPECTED = {
     ("paper", 9): "factorised8_paper.pt",
     ("paper", 10): "factorised10_paper.pt",
     ("paper", 14): "factorised14_paper.pt",
-    ("paper", 20): "factorised20_mixed.pt",
+    ("paper", 20): "factorised50_mixed.pt",
     ("general", 4): "mlp4_general.pt",
     ("general", 6): "factorised6_general.pt",
     ("general", 8): "factorised6_general.pt",

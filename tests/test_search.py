@@ -189,6 +189,46 @@ def test_loop_free_actions_from_a_few_candidates_equal_the_full_check(n):
     assert bool(mask.gather(1, fast[:, None]).all())
 
 
+
+def test_guarded_loop_free_never_walls_in_a_goal_cell_where_a_candidate_does_not():
+    """From a configuration one move from walling in an empty goal cell (a displaced-module
+    endgame at 50 modules with one wall moved away), with that move made the most probable:
+    loop-free takes it, guarded takes the most probable candidate that walls nothing in."""
+    from msrs_torchrl.evaluation import displaced_module_pairs
+    starts, goals = displaced_module_pairs(50, 2, torch.Generator().manual_seed(0))
+    start, goal = starts[:1], goals[:1]
+    assert lattice.walled_in_cells(start, goal).tolist() == [1]
+
+    def successors(positions):
+        actions = lattice.valid_action_mask(positions)[0].nonzero().squeeze(-1)
+        after = lattice.apply_actions(positions.expand(len(actions), -1, -1), actions)
+        return actions, after, lattice.walled_in_cells(after, goal.expand(len(actions), -1, -1))
+
+    _, after, walled = successors(start)
+    opened = after[int((walled == 0).nonzero()[0, 0])][None]  # a wall moved away
+    actions, _, walled = successors(opened)
+    walling, safe = actions[walled > 0], actions[(walled == 0) & (actions != lattice.noop_action(50))]
+    assert len(walling) and len(safe)
+    mask = lattice.valid_action_mask(opened)
+    log_probs = torch.zeros(mask.shape)
+    log_probs[0, walling[0]] = 5.0  # the walling move first, then two safe ones, then the rest
+    log_probs[0, safe[-1]], log_probs[0, safe[0]] = 4.0, 3.0
+    visited = configuration_hash(opened)[:, None]
+    assert loop_free_actions(log_probs, mask, opened, visited).tolist() == [int(walling[0])]
+    assert loop_free_actions(log_probs, mask, opened, visited, goals=goal).tolist() == [int(safe[-1])]
+    # a visited safe successor is skipped as loop-free skips it
+    seen = configuration_hash(lattice.apply_actions(opened, safe[-1:]))
+    assert loop_free_actions(log_probs, mask, opened, torch.cat([visited, seen[:, None]], 1), goals=goal).tolist() \
+        == [int(safe[0])]
+    # no safe candidate among the first k: loop-free's choice
+    assert loop_free_actions(log_probs, mask, opened, visited, candidates=1, goals=goal).tolist() == [int(walling[0])]
+    # run_episodes' "guarded" mode: where no cell can be walled in (6 modules), loop-free's episodes
+    few_starts, few_goals = pairs(6, 12, seed=3)
+    guarded, loop_free = (run_episodes(policy_of(Uniform, 6), few_starts, few_goals, max_steps=24, mode=mode, seed=1)
+                          for mode in ("guarded", "loop_free"))
+    assert torch.equal(guarded.success, loop_free.success) and torch.equal(guarded.moves, loop_free.moves)
+
+
 def test_search_mode_of_run_episodes_plays_the_plans_in_the_env():
     policy = policy_of(Uniform, 4)
     starts, goals = pairs(4, 10, seed=2)

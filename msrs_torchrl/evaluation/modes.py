@@ -17,7 +17,7 @@ from msrs_torchrl.planning.rollout import loop_free_actions
 from msrs_torchrl.planning.search import policy_log_probs, policy_search_batch
 from msrs_torchrl.planning.states import configuration_hash
 
-__all__ = ["EVAL_MODES", "MODES", "PolicyMode", "SampledMode", "GreedyMode", "LoopFreeMode", "SearchMode"]
+__all__ = ["EVAL_MODES", "MODES", "PolicyMode", "SampledMode", "GreedyMode", "LoopFreeMode", "GuardedMode", "SearchMode"]
 
 
 class PolicyMode:
@@ -50,6 +50,8 @@ class LoopFreeMode(PolicyMode):
     """The most probable valid action that leads to a configuration not yet visited in the
     episode: a greedy policy that loops never escapes, this one does."""
 
+    guard = False  # GuardedMode: never wall in an empty goal cell where a candidate does not
+
     def __init__(self, policy, starts, goals, max_steps, beam_width, device):
         super().__init__(policy, starts, goals, max_steps, beam_width, device)
         self.visited = configuration_hash(starts)[:, None]
@@ -57,10 +59,19 @@ class LoopFreeMode(PolicyMode):
     def actions(self, td, t: int) -> torch.Tensor:
         log_probs = policy_log_probs(self.policy, td["positions"].to(self.device), td["desired_goal"].to(self.device),
                                      td["action_mask"].to(self.device)).cpu()
-        return loop_free_actions(log_probs, td["action_mask"], td["positions"], self.visited)
+        return loop_free_actions(log_probs, td["action_mask"], td["positions"], self.visited,
+                                 goals=td["desired_goal"] if self.guard else None)
 
     def observe(self, td) -> None:
         self.visited = torch.cat([self.visited, configuration_hash(td["positions"])[:, None]], dim=1)
+
+
+class GuardedMode(LoopFreeMode):
+    """Loop-free, and of its most probable fresh actions the first that walls in no more empty
+    goal cells (every face neighbour occupied, so that none can be filled until a wall moves
+    away) than there are now: one rule of the goal's geometry, no search."""
+
+    guard = True
 
 
 class SearchMode(PolicyMode):
@@ -86,7 +97,8 @@ class SearchMode(PolicyMode):
 
 #: Evaluation mode name -> class.
 EVAL_MODES: dict[str, type[PolicyMode]] = {
-    "sampled": SampledMode, "greedy": GreedyMode, "loop_free": LoopFreeMode, "search": SearchMode,
+    "sampled": SampledMode, "greedy": GreedyMode, "loop_free": LoopFreeMode, "guarded": GuardedMode,
+    "search": SearchMode,
 }
 #: The names of :data:`EVAL_MODES` (config choices).
 MODES = tuple(EVAL_MODES)

@@ -18,7 +18,7 @@ Everything is importable from here: ``from msrs_torchrl import lattice; lattice.
 """
 
 from msrs_torchrl.lattice.distance import assignment_distance, matches_goal
-from msrs_torchrl.lattice.geometry import face_neighbour_counts, origin_first
+from msrs_torchrl.lattice.geometry import face_neighbour_counts, origin_first, walled_in_cells
 from msrs_torchrl.lattice.moves import (
     FACES,
     MAX_MODULES,
@@ -68,6 +68,7 @@ __all__ = [
     "START_SAMPLER_REGISTRY",
     "origin_first",
     "face_neighbour_counts",
+    "walled_in_cells",
     "sample_goals",
     "sample_starts",
     "line_configuration",

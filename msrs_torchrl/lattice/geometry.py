@@ -109,6 +109,15 @@ def face_neighbour_counts(cells: torch.Tensor) -> torch.Tensor:
     return ((cells[..., :, None, :] - cells[..., None, :, :]).abs().sum(-1) == 1).sum(-1)
 
 
+def walled_in_cells(positions: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
+    """How many of ``cells (*batch, m, 3)`` (a goal's, say) are empty in ``positions (*batch,
+    n, 3)`` with all six face neighbours occupied, ``(*batch,)`` int64: cells no module can
+    pivot into until a wall moves away (every move sweeps a face neighbour of the cell it ends
+    in: ``m-P+D`` at 90 degrees, ``m+D`` at 180, the spec's swept volumes)."""
+    apart = (cells[..., :, None, :] - positions[..., None, :, :]).abs().sum(-1)  # (*batch, m, n)
+    return (~(apart == 0).any(-1) & ((apart == 1).sum(-1) == 6)).sum(-1)
+
+
 def flatten_batch(positions: torch.Tensor):
     """``(*batch, n, 3) -> ((B, n, 3), batch)``."""
     batch_shape = positions.shape[:-2]

@@ -20,7 +20,7 @@ LOOP_FREE_CANDIDATES = 8
 
 def loop_free_actions(
     log_probs: torch.Tensor, mask: torch.Tensor, positions: torch.Tensor, visited: torch.Tensor,
-    candidates: int = LOOP_FREE_CANDIDATES,
+    candidates: int = LOOP_FREE_CANDIDATES, goals: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Per row, the most probable valid action whose successor is not in ``visited`` (of equally
     probable ones, the lowest action index, as ``argmax``).
@@ -33,6 +33,11 @@ def loop_free_actions(
     Only the ``candidates`` most probable valid actions' successors are built and looked up;
     rows where all of those lead back get every action's (the same answer, at a fraction of
     the cost: the full check builds ``A`` successors and ``A T`` comparisons a row).
+
+    With ``goals (B, n, 3)`` (guarded): the first of those candidates that is fresh and walls
+    in no more empty goal cells than there are now (:func:`~msrs_torchrl.lattice.walled_in_cells`:
+    a cell no module can enter until a wall moves away again) is taken before the rule above;
+    rows with no such candidate fall back to it.
     """
     actions = mask.shape[-1]
     scores = log_probs.masked_fill(~mask, -torch.inf)
@@ -40,7 +45,8 @@ def loop_free_actions(
     # stable: among equal scores the lower index first, so the first fresh one is argmax's pick
     order = torch.sort(scores, dim=-1, descending=True, stable=True).indices[:, :k]  # (B, k)
     valid = mask.gather(1, order)
-    fresh = valid & ~_revisits(positions, order, visited)
+    successors = _successors(positions, order)
+    fresh = valid & ~_revisits(successors, visited)
     found = fresh.any(-1)
     chosen = order.gather(1, fresh.long().argmax(-1, keepdim=True)).squeeze(-1)  # the first fresh
     # Rows with no fresh candidate: beyond them, if valid actions are left, or the best valid.
@@ -48,17 +54,25 @@ def loop_free_actions(
     chosen = torch.where(found, chosen, scores.argmax(-1))
     if rest.numel():
         every = torch.arange(actions, device=mask.device).expand(rest.numel(), actions)
-        fresh_all = mask[rest] & ~_revisits(positions[rest], every, visited[rest])
+        fresh_all = mask[rest] & ~_revisits(_successors(positions[rest], every), visited[rest])
         allowed = torch.where(fresh_all.any(-1, keepdim=True), fresh_all, mask[rest])
         chosen[rest] = scores[rest].masked_fill(~allowed, -torch.inf).argmax(-1)
+    if goals is not None:
+        now = lattice.walled_in_cells(positions, goals)
+        safe = fresh & (lattice.walled_in_cells(successors, goals[:, None].expand_as(successors)) <= now[:, None])
+        first_safe = order.gather(1, safe.long().argmax(-1, keepdim=True)).squeeze(-1)
+        chosen = torch.where(safe.any(-1), first_safe, chosen)
     return chosen
 
 
-def _revisits(positions: torch.Tensor, actions: torch.Tensor, visited: torch.Tensor) -> torch.Tensor:
-    """``(B, k)``: whether action ``actions[b, j]`` leads row b to a configuration in ``visited[b]``."""
+def _successors(positions: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """``(B, k, n, 3)``: row b's configuration after action ``actions[b, j]``."""
     count, k = actions.shape
-    n = positions.shape[-2]
-    successors = lattice.apply_actions(positions[:, None].expand(count, k, n, 3), actions)
+    return lattice.apply_actions(positions[:, None].expand(count, k, *positions.shape[-2:]), actions)
+
+
+def _revisits(successors: torch.Tensor, visited: torch.Tensor) -> torch.Tensor:
+    """``(B, k)``: whether successor ``successors[b, j]`` is a configuration in ``visited[b]``."""
     hashes = configuration_hash(successors)  # (B, k)
     return (hashes[:, :, None] == visited[:, None, :]).any(-1)
 
