@@ -67,9 +67,11 @@ class LoopFreeMode(PolicyMode):
 
 
 class GuardedMode(LoopFreeMode):
-    """Loop-free, and of its most probable fresh actions the first that walls in no more empty
-    goal cells (every face neighbour occupied, so that none can be filled until a wall moves
-    away) than there are now: one rule of the goal's geometry, no search."""
+    """Loop-free, except that of the most probable valid actions it takes the first that leads
+    somewhere new and walls in no more empty goal cells (every face neighbour occupied, so that
+    none can be filled until a wall moves away) than there are now
+    (:func:`~msrs_torchrl.planning.loop_free_actions` with ``goals``): one rule of the goal's
+    geometry, no search."""
 
     guard = True
 
