@@ -48,5 +48,9 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    from msrs_torchrl.config.cli import check_overrides
+
+    typed = sys.argv[1:]
     sys.argv = module_overrides(sys.argv, key="num_modules")  # modules=N as in the other scripts
+    exit_on_error(lambda: check_overrides("plan", typed))  # a wrong type: one line, before Hydra starts
     main()

@@ -224,11 +224,16 @@ def figure(rows: list[dict], out: Path) -> Path:
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
     left.plot(ns, [r["bound_mean"] for r in rows], "k_--", markersize=12, label="lower bound (mean)")  # a mark: one size shows too
     left.plot(ns, [r["loop_free"]["moves_mean"] for r in rows], "o-", label="policy alone, loop-free")
+    guarded = any("guarded" in r for r in rows)
+    if guarded:  # its own solved pairs: more of them at 50 modules, so its mean is not loop-free's
+        left.plot(ns, [r["guarded"]["moves_mean"] if "guarded" in r else None for r in rows], "^:", label="policy alone, guarded")
     searched = any(r["search"] for r in rows)  # no empty legend entry for a measurement without searches
     if searched:
         left.plot(ns, [r["search"]["moves_mean"] if r["search"] else None for r in rows], "s-", label="policy search")
     left.set(xscale="log", yscale="log", xlabel="modules", ylabel="moves per plan (mean, solved)")
     right.plot(ns, [r["loop_free"]["s_per_plan"] for r in rows], "o-", label="policy alone (batched)")
+    if guarded:
+        right.plot(ns, [r["guarded"]["s_per_plan"] if "guarded" in r else None for r in rows], "^:", label="guarded (batched)")
     if searched:
         right.plot(ns, [r["search"]["s_median"] if r["search"] else None for r in rows], "s-", label="policy search (median)")
     right.set(xscale="log", yscale="log", xlabel="modules", ylabel="seconds per plan")

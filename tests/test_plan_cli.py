@@ -177,6 +177,8 @@ BAD = {
     "both shapes": (["start=line", "goal=growth"], "both shapes: say how many modules with num_modules=N"),
     "no start": (["goal=growth", "num_modules=6"], "no start given"),
     "bad protocol": (["start=line", "goal=growth", "num_modules=6", "protocol=mars"], "invalid config value protocol='mars'"),
+    "not an int": (["start=line", "goal=growth", "modules=6", "beam_width=wide"], "^error: beam_width: 'wide' is not an int$"),
+    "not a bool": (["start=line", "goal=growth", "modules=6", "method=rollout", "guarded=maybe"], "^error: guarded: 'maybe' is not a bool"),
     "MLP of another size": (["start=line", ("goal", GOAL6), f"checkpoint={ROOT / 'pretrained' / 'mlp4_paper.pt'}"], "trained for 4 modules, but 6 modules were asked for"),
 }
 
@@ -212,6 +214,17 @@ def test_shapes_and_the_exact_method_in_process(tmp_path, monkeypatch, run_scrip
     plan = json.loads((tmp_path / "p.json").read_text())
     check_plan(plan, lattice.line_configuration(6).tolist(), plan["goal"])
     assert plan["optimal"] and plan["model"] is None
+
+
+def test_the_rollout_method_is_guarded_unless_told_otherwise(tmp_path, monkeypatch, run_script_in_process):
+    monkeypatch.chdir(tmp_path)
+    for extra, used in (((), "rollout (guarded)"), (("guarded=false",), "rollout")):
+        result = run_script_in_process("plan", "start=line", "goal=growth", "modules=6", "seed=3", "method=rollout",
+                                       "threads=1", "out=p.json", *extra)
+        assert result.returncode == 0, result.stderr
+        plan = json.loads((tmp_path / "p.json").read_text())
+        assert plan["used"] == used, plan["used"]
+        check_plan(plan, lattice.line_configuration(6).tolist(), plan["goal"])
 
 
 def test_fourteen_modules_from_the_line_with_the_defaults_in_process(tmp_path, monkeypatch, run_script_in_process):

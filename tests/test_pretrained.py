@@ -162,13 +162,26 @@ def test_pretrained_fifty_module_distilled_policy():
     displaced-module endgames at 50 modules, 60 steps, guarded: 7 solved (factorised20_mixed.pt:
     6). Deterministic: a floor against regression, not against noise."""
     from msrs_torchrl.evaluation import displaced_module_pairs
+    from msrs_torchrl.planning import PathNotFoundError, plan, policy_rollout
 
     torch.set_num_threads(1)
     policy = msrs_torchrl.load_policy(PRETRAINED / "factorised50_mixed.pt")
     assert policy.num_modules == 50 and policy.config["distill"]["also_modules"] == [20, 30]
     assert policy.config["distill"]["resumed"] == [{"from_round": 3, "displaced": 80}]
     starts, goals = displaced_module_pairs(50, 16, torch.Generator().manual_seed(123))
-    assert msrs_torchrl.run_episodes(policy, starts, goals, 60, mode="guarded", seed=5).success_rate >= 6 / 16
+    guarded = msrs_torchrl.run_episodes(policy, starts, goals, 60, mode="guarded", seed=5)
+    assert guarded.success_rate >= 6 / 16
+    # plan(method="rollout", guarded=True), one pair at a time, plays the same moves as the
+    # batched mode; on some of these pairs the guard changes the plan (measured: 6 moves, not 8)
+    changed = 0
+    for i in guarded.success.nonzero().squeeze(-1).tolist():
+        actions = plan(starts[i], goals[i], "rollout", policy=policy, max_steps=60, guarded=True)
+        assert actions == guarded.actions[i, : guarded.moves[i]].tolist()
+        try:
+            changed += actions != policy_rollout(policy, starts[i], goals[i], max_steps=60)
+        except PathNotFoundError:
+            changed += 1
+    assert changed >= 1
 
 @pytest.mark.parametrize("modules", [4, 6, 8, 10])
 def test_pretrained_twenty_module_distilled_policy_at_smaller_sizes(modules):

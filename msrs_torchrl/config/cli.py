@@ -147,7 +147,7 @@ _NO_RESUME = (None, "", "None", "null")
 
 def check_overrides(config_name: str, argv: Sequence[str], conf_dir: Path | str | None = None,
                     max_combinations: int = 32) -> None:
-    """Compose ``config_name`` (``"config"``: train.py, ``"evaluate"``) with a script's command
+    """Compose ``config_name`` (``"config"``: train.py, ``"evaluate"``, ``"plan"``) with a script's command
     line ``argv`` (as typed: ``modules=N`` is spelled here), validate it and check the paths
     it names, before Hydra starts (and creates a run directory). Raises
     :class:`~msrs_torchrl.config.validation.ConfigError`, one line ``<key>: <reason>``, in place
@@ -171,7 +171,7 @@ def check_overrides(config_name: str, argv: Sequence[str], conf_dir: Path | str 
     args = _hydra_args(argv, config_name)
     if args is None:
         return
-    key = "num_modules" if config_name == "evaluate" else None
+    key = "num_modules" if config_name in ("evaluate", "plan") else None
     raw = list(args.overrides)
     spelled = module_overrides(raw, key)
     parser = OverridesParser.create()

@@ -278,6 +278,7 @@ class PlanConfig:
     beam_width: int = at_least(1)
     max_moves: Any = _optional_int_at_least(1)
     exact_fallback: bool = no_check()
+    guarded: bool = no_check()
     weight: float = _key(lambda v: v >= 1, "must be >= 1 (the plan's bound: length <= weight x optimum)")
     out: Any = no_check()
     figure: Any = no_check()

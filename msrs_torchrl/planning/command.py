@@ -256,7 +256,7 @@ def _options(cfg: dict, n: int) -> dict:
     if method == "search":
         return {"beam_width": int(cfg["beam_width"]), "max_depth": depth}
     if method == "rollout":
-        return {"max_steps": depth}
+        return {"max_steps": depth, "guarded": bool(cfg.get("guarded", True))}
     widths = cfg.get("beam_widths")
     widths = default_beam_widths(n) if widths is None else tuple(int(w) for w in widths)
     return {"beam_widths": widths, "max_depth": depth, "exact": bool(cfg["exact_fallback"]),

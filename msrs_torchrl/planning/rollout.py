@@ -78,12 +78,16 @@ def _revisits(successors: torch.Tensor, visited: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True) -> list[int]:
-    """The actions of one greedy (``loop_free``: loop-free greedy) episode of ``policy`` from
-    ``start (n, 3)`` to ``goal``; raises :class:`~msrs_torchrl.planning.PathNotFoundError` if
-    the goal is not reached within ``max_steps`` moves."""
+def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True, guarded: bool = False) -> list[int]:
+    """The actions of one greedy (``loop_free``: loop-free greedy; ``guarded``: loop-free greedy
+    that walls in no empty goal cell where it can help it, :func:`loop_free_actions`) episode of
+    ``policy`` from ``start (n, 3)`` to ``goal``; raises
+    :class:`~msrs_torchrl.planning.PathNotFoundError` if the goal is not reached within
+    ``max_steps`` moves."""
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
         raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
+    if guarded and not loop_free:
+        raise ValueError("guarded=True needs loop_free=True (the guard picks among loop-free candidates)")
     current = _check_single(start, None, "start", origin=True)[None]
     goal = _check_single(goal, current.shape[1], "goal", origin=False)
     check_policy_modules(policy, current.shape[1])
@@ -95,7 +99,7 @@ def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True) 
         mask = lattice.valid_action_mask(current)
         log_probs = policy_log_probs(policy, current, goal, mask)
         if loop_free:
-            action = loop_free_actions(log_probs, mask, current, visited)
+            action = loop_free_actions(log_probs, mask, current, visited, goals=goal[None] if guarded else None)
         else:
             action = log_probs.masked_fill(~mask, -torch.inf).argmax(-1)
         current = lattice.apply_actions(current, action)
@@ -103,5 +107,5 @@ def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True) 
         plan.append(int(action))
     if bool(lattice.matches_goal(current, goal[None])):
         return plan
-    kind = "loop-free greedy" if loop_free else "greedy"
+    kind = "guarded loop-free greedy" if guarded else "loop-free greedy" if loop_free else "greedy"
     raise PathNotFoundError(f"the {kind} policy did not reach the goal within {max_steps} moves; try method='search'")
