@@ -18,7 +18,7 @@ seed: 0                   # seeds the random shapes (growth, uniform, random)
 beam_widths: null         # method=auto: the beams tried in turn before the exact planner; null: [512, 4096] to 13 modules, [64, 256] above
 beam_width: 512           # method=search: the beam
 max_moves: null           # the longest plan searched for (auto and search: the search depth; rollout: its steps; exact: its depth); null: 64, or the training horizon where longer (80 at 14 modules, 160 at 20)
-guarded: true             # method=rollout: guarded loop-free greedy (of the 8 likeliest valid moves, the first that walls in no more empty goal cells than now; docs/evaluation.md); false: plain loop-free greedy
+rollout_mode: opening     # method=rollout: how the policy picks each move: greedy, loop_free, guarded (walls in no empty goal cell) or opening (guarded, and moves a wall away from a walled-in one first); docs/evaluation.md
 weight: 1.1               # method=bounded (and auto's fallback): the certified bound, length <= weight x optimum
 exact_fallback: true      # method=auto: certified search (bounded, then A*, 120 s each) as the last resort (false: fail instead)
 out: plan.json            # the plan: "actions" (global action indices) and "states" (the start, then the configuration after each move); null: none

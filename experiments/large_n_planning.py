@@ -12,7 +12,8 @@ grown shapes, relabelled; goals grown at random, seeded) and the horizon
 
 - *policy alone*: one batched episode per pair in ``MSRSEnv``, sampled and loop-free greedy
   (``msrs_torchrl.evaluation.run_episodes``; ``--guarded``: also the guarded mode, loop-free
-  that walls in no empty goal cell where it need not), each success rate with its 95% Wilson
+  that walls in no empty goal cell where it need not; ``--opening``: also the opening mode,
+  guarded that first moves a wall away from a walled-in goal cell), each success rate with its 95% Wilson
   interval (``success_ci95``); time per plan is the batch's time over the pairs;
 - *policy search*: :func:`msrs_torchrl.planning.policy_search` on the first ``--search-goals``
   pairs, one at a time (latency), at ``--beam`` (once more at 4x the width where that finds
@@ -128,8 +129,8 @@ def retry_deeper(policy, starts, goals, plans: list[dict], beam: int, depth: int
 
 
 def measure(policy_file: Path, n: int, goals: int, search_goals: int, beam: int, start: str, seed: int,
-            previous: dict | None = None, on_row=None, retry_depth: int = 0, guarded: bool = False) -> dict:
-    """One row: the policy alone on ``goals`` pairs (``guarded``: in the guarded mode too), then
+            previous: dict | None = None, on_row=None, retry_depth: int = 0, rules: tuple[str, ...] = ()) -> dict:
+    """One row: the policy alone on ``goals`` pairs (``rules``: in those of :data:`RULES` too), then
     search on the first ``search_goals``.
     ``previous``: this row from a stopped run of the same settings: its results are kept and
     its searched pairs are not searched again. ``on_row(row)`` after every plan."""
@@ -140,7 +141,7 @@ def measure(policy_file: Path, n: int, goals: int, search_goals: int, beam: int,
     row = {"modules": n, "start": start, "pairs": goals, "max_steps": max_steps,
            "bound_mean": float(bounds.double().mean()), "checkpoint": str(policy_file), "seed": seed,
            "search_beam": beam, "search": None}
-    for mode in ("sampled", "loop_free", "guarded") if guarded else ("sampled", "loop_free"):
+    for mode in ("sampled", "loop_free", *rules):
         row[mode] = previous[mode] if previous and mode in previous else \
             policy_alone(policy, starts, targets, bounds, max_steps, mode, seed)
     k = min(search_goals, goals)
@@ -163,6 +164,8 @@ def measure(policy_file: Path, n: int, goals: int, search_goals: int, beam: int,
 
 #: What a resumed row must share with the run that goes on from it.
 SAME_RUN = ("start", "pairs", "max_steps", "checkpoint", "seed", "search_beam")
+#: The policy-alone modes beyond sampled and loop-free that a row may hold (one rule each, no search).
+RULES = ("guarded", "opening")
 
 
 def _previous_row(path: Path | None, n: int, settings: dict) -> dict | None:
@@ -200,11 +203,11 @@ def _ratio(value) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    guarded = any("guarded" in r for r in rows)  # a column only where some row measured it
+    rules = [m for m in RULES if any(m in r for r in rows)]  # a column only where some row measured it
     lines = ["| modules | start | bound (mean) | sampled (95% interval) | loop-free (95% interval) "
-             + ("| guarded (95% interval) " if guarded else "") + "| moves / bound (loop-free) | policy s/plan "
+             + "".join(f"| {m} (95% interval) " for m in rules) + "| moves / bound (loop-free) | policy s/plan "
              "| search | search moves / bound | search s/plan (median, max) |",
-             "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if guarded else "")]
+             "|---|---|---|---|---|---|---|---|---|---|" + "---|" * len(rules)]
     for r in rows:
         s = r["search"]
         search_cols = ("–", "–", "–") if s is None else (
@@ -212,7 +215,7 @@ def table(rows: list[dict]) -> str:
         lines.append(
             f"| {r['modules']} | {r['start']} | {r['bound_mean']:.1f} | {_rate(r['sampled'], r['pairs'])} "
             f"| {_rate(r['loop_free'], r['pairs'])} "
-            + ((f"| {_rate(r['guarded'], r['pairs'])} " if "guarded" in r else "| – ") if guarded else "")
+            + "".join(f"| {_rate(r[m], r['pairs'])} " if m in r else "| – " for m in rules)
             + f"| {_ratio(r['loop_free']['moves_over_bound'])} "
             f"| {r['loop_free']['s_per_plan']:.3f} | {' | '.join(search_cols)} |"
         )
@@ -224,16 +227,16 @@ def figure(rows: list[dict], out: Path) -> Path:
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
     left.plot(ns, [r["bound_mean"] for r in rows], "k_--", markersize=12, label="lower bound (mean)")  # a mark: one size shows too
     left.plot(ns, [r["loop_free"]["moves_mean"] for r in rows], "o-", label="policy alone, loop-free")
-    guarded = any("guarded" in r for r in rows)
-    if guarded:  # its own solved pairs: more of them at 50 modules, so its mean is not loop-free's
-        left.plot(ns, [r["guarded"]["moves_mean"] if "guarded" in r else None for r in rows], "^:", label="policy alone, guarded")
+    rules = [m for m in RULES if any(m in r for r in rows)]
+    for m, style in zip(rules, ("^:", "v:")):  # their own solved pairs (more at 50 modules): not loop-free's mean
+        left.plot(ns, [r[m]["moves_mean"] if m in r else None for r in rows], style, label=f"policy alone, {m}")
     searched = any(r["search"] for r in rows)  # no empty legend entry for a measurement without searches
     if searched:
         left.plot(ns, [r["search"]["moves_mean"] if r["search"] else None for r in rows], "s-", label="policy search")
     left.set(xscale="log", yscale="log", xlabel="modules", ylabel="moves per plan (mean, solved)")
     right.plot(ns, [r["loop_free"]["s_per_plan"] for r in rows], "o-", label="policy alone (batched)")
-    if guarded:
-        right.plot(ns, [r["guarded"]["s_per_plan"] if "guarded" in r else None for r in rows], "^:", label="guarded (batched)")
+    for m, style in zip(rules, ("^:", "v:")):
+        right.plot(ns, [r[m]["s_per_plan"] if m in r else None for r in rows], style, label=f"{m} (batched)")
     if searched:
         right.plot(ns, [r["search"]["s_median"] if r["search"] else None for r in rows], "s-", label="policy search (median)")
     right.set(xscale="log", yscale="log", xlabel="modules", ylabel="seconds per plan")
@@ -264,6 +267,8 @@ def main() -> None:
                         help="search the pairs that found no plan within the horizon again, up to this many moves")
     parser.add_argument("--guarded", action="store_true",
                         help="the policy alone in the guarded mode too (loop-free, walling in no empty goal cell)")
+    parser.add_argument("--opening", action="store_true",
+                        help="the policy alone in the opening mode too (guarded, moving a wall away from a walled-in goal cell first)")
     parser.add_argument("--figure", type=Path, default=None, help="default: beside --out, .png")
     parser.add_argument("--from-json", type=existing_file, nargs="+", default=None,
                         help="measure nothing: the table and the figure of the rows in these files (earlier --out)")
@@ -299,7 +304,8 @@ def main() -> None:
 
         # measure() writes the row after the policy alone and after every plan, the last one included
         rows.append(measure(args.checkpoint, n, args.goals, args.search_goals, args.beam, args.start, args.seed,
-                            previous=previous, on_row=write, retry_depth=args.retry_depth, guarded=args.guarded))
+                            previous=previous, on_row=write, retry_depth=args.retry_depth,
+                            rules=tuple(m for m in RULES if getattr(args, m))))
         print(f"{n} modules done: {json.dumps({k: v for k, v in rows[-1].items() if k != 'search_plans'})}", flush=True)
     print(table(rows))
     target = args.figure or (args.out.with_suffix(".png") if args.out else None)

@@ -222,11 +222,25 @@ def test_guarded_loop_free_never_walls_in_a_goal_cell_where_a_candidate_does_not
         == [int(safe[0])]
     # no safe candidate among the first k: loop-free's choice
     assert loop_free_actions(log_probs, mask, opened, visited, candidates=1, goals=goal).tolist() == [int(walling[0])]
+    # opening: from the walled-in start, a move that keeps the cell walled in ranked first, one
+    # that moves a wall away second: guarded takes the first, opening the second
+    actions, _, walled = successors(start)
+    keeping, opening = actions[(walled == 1) & (actions != lattice.noop_action(50))], actions[walled == 0]
+    mask = lattice.valid_action_mask(start)
+    log_probs = torch.zeros(mask.shape)
+    log_probs[0, keeping[0]], log_probs[0, opening[0]] = 5.0, 4.0
+    visited = configuration_hash(start)[:, None]
+    assert loop_free_actions(log_probs, mask, start, visited, goals=goal).tolist() == [int(keeping[0])]
+    assert loop_free_actions(log_probs, mask, start, visited, goals=goal, opening=True).tolist() == [int(opening[0])]
+    with pytest.raises(ValueError, match="opening=True needs goals"):
+        loop_free_actions(log_probs, mask, start, visited, opening=True)
     # run_episodes' "guarded" mode: where no cell can be walled in (6 modules), loop-free's episodes
     few_starts, few_goals = pairs(6, 12, seed=3)
     guarded, loop_free = (run_episodes(policy_of(Uniform, 6), few_starts, few_goals, max_steps=24, mode=mode, seed=1)
                           for mode in ("guarded", "loop_free"))
     assert torch.equal(guarded.success, loop_free.success) and torch.equal(guarded.moves, loop_free.moves)
+    opened = run_episodes(policy_of(Uniform, 6), few_starts, few_goals, max_steps=24, mode="opening", seed=1)
+    assert torch.equal(opened.actions, loop_free.actions)
 
 
 def test_search_mode_of_run_episodes_plays_the_plans_in_the_env():

@@ -260,6 +260,8 @@ class EvaluateConfig:
 
 #: ``plan.py method=...`` (as :data:`msrs_torchrl.planning.METHODS`).
 PLAN_METHODS = ("auto", "exact", "bounded", "search", "rollout")
+#: ``plan.py method=rollout``: how the policy picks each move (the modes of ``run_episodes``).
+ROLLOUT_MODES = ("greedy", "loop_free", "guarded", "opening")
 
 
 @dataclass
@@ -278,7 +280,7 @@ class PlanConfig:
     beam_width: int = at_least(1)
     max_moves: Any = _optional_int_at_least(1)
     exact_fallback: bool = no_check()
-    guarded: bool = no_check()
+    rollout_mode: str = one_of(ROLLOUT_MODES)
     weight: float = _key(lambda v: v >= 1, "must be >= 1 (the plan's bound: length <= weight x optimum)")
     out: Any = no_check()
     figure: Any = no_check()

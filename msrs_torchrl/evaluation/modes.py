@@ -17,7 +17,7 @@ from msrs_torchrl.planning.rollout import loop_free_actions
 from msrs_torchrl.planning.search import policy_log_probs, policy_search_batch
 from msrs_torchrl.planning.states import configuration_hash
 
-__all__ = ["EVAL_MODES", "MODES", "PolicyMode", "SampledMode", "GreedyMode", "LoopFreeMode", "GuardedMode", "SearchMode"]
+__all__ = ["EVAL_MODES", "MODES", "PolicyMode", "SampledMode", "GreedyMode", "LoopFreeMode", "GuardedMode", "OpeningMode", "SearchMode"]
 
 
 class PolicyMode:
@@ -51,6 +51,7 @@ class LoopFreeMode(PolicyMode):
     episode: a greedy policy that loops never escapes, this one does."""
 
     guard = False  # GuardedMode: never wall in an empty goal cell where a candidate does not
+    opening = False  # OpeningMode: and open a walled-in one where a candidate does
 
     def __init__(self, policy, starts, goals, max_steps, beam_width, device):
         super().__init__(policy, starts, goals, max_steps, beam_width, device)
@@ -60,7 +61,7 @@ class LoopFreeMode(PolicyMode):
         log_probs = policy_log_probs(self.policy, td["positions"].to(self.device), td["desired_goal"].to(self.device),
                                      td["action_mask"].to(self.device)).cpu()
         return loop_free_actions(log_probs, td["action_mask"], td["positions"], self.visited,
-                                 goals=td["desired_goal"] if self.guard else None)
+                                 goals=td["desired_goal"] if self.guard else None, opening=self.opening)
 
     def observe(self, td) -> None:
         self.visited = torch.cat([self.visited, configuration_hash(td["positions"])[:, None]], dim=1)
@@ -74,6 +75,14 @@ class GuardedMode(LoopFreeMode):
     geometry, no search."""
 
     guard = True
+
+
+class OpeningMode(GuardedMode):
+    """Guarded, except that where an empty goal cell is walled in now, it first takes the most
+    probable fresh candidate that walls in fewer (``opening=True``): the guarded mode never
+    walls a cell in, but leaves one walled in until the policy happens to move a wall away."""
+
+    opening = True
 
 
 class SearchMode(PolicyMode):
@@ -100,7 +109,7 @@ class SearchMode(PolicyMode):
 #: Evaluation mode name -> class.
 EVAL_MODES: dict[str, type[PolicyMode]] = {
     "sampled": SampledMode, "greedy": GreedyMode, "loop_free": LoopFreeMode, "guarded": GuardedMode,
-    "search": SearchMode,
+    "opening": OpeningMode, "search": SearchMode,
 }
 #: The names of :data:`EVAL_MODES` (config choices).
 MODES = tuple(EVAL_MODES)

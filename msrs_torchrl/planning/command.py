@@ -256,7 +256,8 @@ def _options(cfg: dict, n: int) -> dict:
     if method == "search":
         return {"beam_width": int(cfg["beam_width"]), "max_depth": depth}
     if method == "rollout":
-        return {"max_steps": depth, "guarded": bool(cfg.get("guarded", True))}
+        mode = cfg.get("rollout_mode", "opening")
+        return {"max_steps": depth, "loop_free": mode != "greedy", "guarded": mode == "guarded", "opening": mode == "opening"}
     widths = cfg.get("beam_widths")
     widths = default_beam_widths(n) if widths is None else tuple(int(w) for w in widths)
     return {"beam_widths": widths, "max_depth": depth, "exact": bool(cfg["exact_fallback"]),

@@ -145,7 +145,8 @@ def plan_with_details(start, goal, method: str = "auto", policy=None, protocol: 
         actions, used, certificate = _auto(start, goal, policy, **options)
     else:
         actions = policy_rollout(policy, start, goal, **{"max_steps": 64, **options})
-        used = "rollout (guarded)" if options.get("guarded") else "rollout"
+        rule = "opening" if options.get("opening") else "guarded" if options.get("guarded") else None
+        used = f"rollout ({rule})" if rule else "rollout" if options.get("loop_free", True) else "rollout (greedy)"
     seconds = time.perf_counter() - began
     if certificate is None:  # a learned plan: its length against the lower bound on the optimum
         start_t = _check_single(start, None, "start", origin=True)
@@ -169,7 +170,7 @@ def plan(start, goal, method: str = "auto", policy=None, protocol: str | None = 
     * ``"search"``: :func:`policy_search` with ``policy`` (options: ``beam_width=64``,
       ``max_depth=64``);
     * ``"rollout"``: :func:`policy_rollout` with ``policy`` (options: ``max_steps=64``,
-      ``loop_free=True``, ``guarded=False``).
+      ``loop_free=True``, ``guarded=False``, ``opening=False``).
 
     Without a ``policy`` the policy methods use the shipped model that
     :mod:`msrs_torchrl.pretrained` names for n modules under ``protocol`` (``"paper"`` or

@@ -20,7 +20,7 @@ LOOP_FREE_CANDIDATES = 8
 
 def loop_free_actions(
     log_probs: torch.Tensor, mask: torch.Tensor, positions: torch.Tensor, visited: torch.Tensor,
-    candidates: int = LOOP_FREE_CANDIDATES, goals: torch.Tensor | None = None,
+    candidates: int = LOOP_FREE_CANDIDATES, goals: torch.Tensor | None = None, opening: bool = False,
 ) -> torch.Tensor:
     """Per row, the most probable valid action whose successor is not in ``visited`` (of equally
     probable ones, the lowest action index, as ``argmax``).
@@ -37,8 +37,12 @@ def loop_free_actions(
     With ``goals (B, n, 3)`` (guarded): the first of those candidates that is fresh and walls
     in no more empty goal cells than there are now (:func:`~msrs_torchrl.lattice.walled_in_cells`:
     a cell no module can enter until a wall moves away again) is taken before the rule above;
-    rows with no such candidate fall back to it.
+    rows with no such candidate fall back to it. With ``opening`` as well: where a goal cell is
+    walled in now, the first fresh candidate that walls in fewer is taken before that (a wall
+    moved away, so that the cell can be filled).
     """
+    if opening and goals is None:
+        raise ValueError("opening=True needs goals (it opens walled-in goal cells)")
     actions = mask.shape[-1]
     scores = log_probs.masked_fill(~mask, -torch.inf)
     k = min(candidates, actions)
@@ -59,10 +63,18 @@ def loop_free_actions(
         chosen[rest] = scores[rest].masked_fill(~allowed, -torch.inf).argmax(-1)
     if goals is not None:
         now = lattice.walled_in_cells(positions, goals)
-        safe = fresh & (lattice.walled_in_cells(successors, goals[:, None].expand_as(successors)) <= now[:, None])
-        first_safe = order.gather(1, safe.long().argmax(-1, keepdim=True)).squeeze(-1)
-        chosen = torch.where(safe.any(-1), first_safe, chosen)
+        after = lattice.walled_in_cells(successors, goals[:, None].expand_as(successors))
+        safe = fresh & (after <= now[:, None])
+        chosen = torch.where(safe.any(-1), _first(order, safe), chosen)
+        if opening:
+            opens = fresh & (after < now[:, None])
+            chosen = torch.where(opens.any(-1), _first(order, opens), chosen)
     return chosen
+
+
+def _first(order: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
+    """``(B,)``: per row, the first action of ``order`` that ``allowed`` marks."""
+    return order.gather(1, allowed.long().argmax(-1, keepdim=True)).squeeze(-1)
 
 
 def _successors(positions: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -78,16 +90,19 @@ def _revisits(successors: torch.Tensor, visited: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True, guarded: bool = False) -> list[int]:
+def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True, guarded: bool = False,
+                   opening: bool = False) -> list[int]:
     """The actions of one greedy (``loop_free``: loop-free greedy; ``guarded``: loop-free greedy
-    that walls in no empty goal cell where it can help it, :func:`loop_free_actions`) episode of
-    ``policy`` from ``start (n, 3)`` to ``goal``; raises
+    that walls in no empty goal cell where a candidate does not; ``opening``: guarded, and
+    first moving a wall away from a walled-in goal cell where a candidate does;
+    :func:`loop_free_actions`) episode of ``policy`` from ``start (n, 3)`` to ``goal``; raises
     :class:`~msrs_torchrl.planning.PathNotFoundError` if the goal is not reached within
     ``max_steps`` moves."""
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
         raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
+    guarded = guarded or opening
     if guarded and not loop_free:
-        raise ValueError("guarded=True needs loop_free=True (the guard picks among loop-free candidates)")
+        raise ValueError("guarded=True and opening=True need loop_free=True (the guard picks among loop-free candidates)")
     current = _check_single(start, None, "start", origin=True)[None]
     goal = _check_single(goal, current.shape[1], "goal", origin=False)
     check_policy_modules(policy, current.shape[1])
@@ -99,7 +114,8 @@ def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True, 
         mask = lattice.valid_action_mask(current)
         log_probs = policy_log_probs(policy, current, goal, mask)
         if loop_free:
-            action = loop_free_actions(log_probs, mask, current, visited, goals=goal[None] if guarded else None)
+            action = loop_free_actions(log_probs, mask, current, visited, goals=goal[None] if guarded else None,
+                                       opening=opening)
         else:
             action = log_probs.masked_fill(~mask, -torch.inf).argmax(-1)
         current = lattice.apply_actions(current, action)
@@ -107,5 +123,5 @@ def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True, 
         plan.append(int(action))
     if bool(lattice.matches_goal(current, goal[None])):
         return plan
-    kind = "guarded loop-free greedy" if guarded else "loop-free greedy" if loop_free else "greedy"
+    kind = "opening" if opening else "guarded" if guarded else "loop-free greedy" if loop_free else "greedy"
     raise PathNotFoundError(f"the {kind} policy did not reach the goal within {max_steps} moves; try method='search'")
