@@ -125,3 +125,11 @@ def test_the_control_is_recorded_and_summarised(eg, tmp_path, capsys, kind):
         with pytest.raises(SystemExit) as stop:
             eg.main(["--walls-figure", str(out), "--figure", str(tmp_path / "walls.png")])
         assert stop.value.code == 2 and "not --control displaced runs" in capsys.readouterr().err
+
+
+def test_a_run_with_no_failure_says_so_in_its_figure(eg, tmp_path, monkeypatch):
+    drawn = []
+    monkeypatch.setattr(eg, "save_figure", lambda fig, out: drawn.append(fig) or out)
+    row = {"modules": 20, "pairs": 5, "failed": 0, "failures": [], "horizon": 160, "every": 10, "mode": "guarded", "steps": []}
+    eg.figure(row, tmp_path / "gap.png")
+    assert [t.get_text() for t in drawn[0].axes[0].texts] == ["every episode reached the goal"]
