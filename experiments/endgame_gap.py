@@ -191,8 +191,7 @@ def figure(row: dict, out: Path) -> Path:
         ax.legend(fontsize=8)
     else:  # nothing to draw: say so rather than leave an empty frame
         ax.text(0.5, 0.5, "every episode reached the goal", transform=ax.transAxes, ha="center", va="center")
-        ax.set_yscale("linear")
-        ax.set_yticks([])
+        ax.set(yscale="linear", yticks=[], xlim=(0, row["horizon"]))
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return save_figure(fig, out)

@@ -50,6 +50,8 @@ CASES = [
     ("evaluate.py checkpoint=/nonexistent", "error: checkpoint: no such file /nonexistent"),
     ("evaluate.py modules=abc", "error: modules: 'abc' is not a module count"),
     ("evaluate.py checkpoint=/nonexistent rounds=many", "error: rounds: 'many' is not an int"),
+    ("plan.py start=line goal=growth modules=6 beam_width=wide", "error: beam_width: 'wide' is not an int"),
+    ("plan.py start=line goal=growth modules=6 method=rollout rollout_mode=careful", "error: invalid config value rollout_mode='careful'"),
     ("experiments/results_table.py RUN", "error: RUN: give RUN_DIR:EVAL_DIR"),
     ("experiments/results_table.py /nonexistent:/nonexistent", "error: /nonexistent:/nonexistent: /nonexistent has no results.json"),
     ("benchmarks/epoch_times.py /nonexistent", "error: /nonexistent: no results.json"),
