@@ -123,5 +123,6 @@ def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True, 
         plan.append(int(action))
     if bool(lattice.matches_goal(current, goal[None])):
         return plan
-    kind = "opening" if opening else "guarded" if guarded else "loop-free greedy" if loop_free else "greedy"
+    kind = "loop-free greedy (opening)" if opening else "loop-free greedy (guarded)" if guarded \
+        else "loop-free greedy" if loop_free else "greedy"
     raise PathNotFoundError(f"the {kind} policy did not reach the goal within {max_steps} moves; try method='search'")
