@@ -164,8 +164,14 @@ def measure(policy_file: Path, n: int, goals: int, search_goals: int, beam: int,
 
 #: What a resumed row must share with the run that goes on from it.
 SAME_RUN = ("start", "pairs", "max_steps", "checkpoint", "seed", "search_beam")
-#: The policy-alone modes beyond sampled and loop-free that a row may hold (one rule each, no search).
-RULES = ("guarded", "opening")
+#: The policy-alone modes beyond sampled and loop-free that a row may hold (one rule each, no
+#: search), and how the figure draws each.
+RULES = {"guarded": "^:", "opening": "v:"}
+
+
+def _rules_in(rows: list[dict]) -> list[str]:
+    """The rule modes some row measured: a column and a line only for those."""
+    return [m for m in RULES if any(m in r for r in rows)]
 
 
 def _previous_row(path: Path | None, n: int, settings: dict) -> dict | None:
@@ -203,7 +209,7 @@ def _ratio(value) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    rules = [m for m in RULES if any(m in r for r in rows)]  # a column only where some row measured it
+    rules = _rules_in(rows)
     lines = ["| modules | start | bound (mean) | sampled (95% interval) | loop-free (95% interval) "
              + "".join(f"| {m} (95% interval) " for m in rules) + "| moves / bound (loop-free) | policy s/plan "
              "| search | search moves / bound | search s/plan (median, max) |",
@@ -227,16 +233,16 @@ def figure(rows: list[dict], out: Path) -> Path:
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
     left.plot(ns, [r["bound_mean"] for r in rows], "k_--", markersize=12, label="lower bound (mean)")  # a mark: one size shows too
     left.plot(ns, [r["loop_free"]["moves_mean"] for r in rows], "o-", label="policy alone, loop-free")
-    rules = [m for m in RULES if any(m in r for r in rows)]
-    for m, style in zip(rules, ("^:", "v:")):  # their own solved pairs (more at 50 modules): not loop-free's mean
-        left.plot(ns, [r[m]["moves_mean"] if m in r else None for r in rows], style, label=f"policy alone, {m}")
+    rules = _rules_in(rows)
+    for m in rules:  # their own solved pairs (more at 50 modules): not loop-free's mean
+        left.plot(ns, [r[m]["moves_mean"] if m in r else None for r in rows], RULES[m], label=f"policy alone, {m}")
     searched = any(r["search"] for r in rows)  # no empty legend entry for a measurement without searches
     if searched:
         left.plot(ns, [r["search"]["moves_mean"] if r["search"] else None for r in rows], "s-", label="policy search")
     left.set(xscale="log", yscale="log", xlabel="modules", ylabel="moves per plan (mean, solved)")
     right.plot(ns, [r["loop_free"]["s_per_plan"] for r in rows], "o-", label="policy alone (batched)")
-    for m, style in zip(rules, ("^:", "v:")):
-        right.plot(ns, [r[m]["s_per_plan"] if m in r else None for r in rows], style, label=f"{m} (batched)")
+    for m in rules:
+        right.plot(ns, [r[m]["s_per_plan"] if m in r else None for r in rows], RULES[m], label=f"{m} (batched)")
     if searched:
         right.plot(ns, [r["search"]["s_median"] if r["search"] else None for r in rows], "s-", label="policy search (median)")
     right.set(xscale="log", yscale="log", xlabel="modules", ylabel="seconds per plan")
