@@ -71,6 +71,13 @@ def resolve_resume(cfg: DictConfig, overrides: list[str]) -> tuple[DictConfig, d
     if resumed.epochs < done:
         raise ValueError(f"epochs={resumed.epochs} is below the {done} epochs {cfg.resume} has done: "
                          f"give epochs={done} or more")
+    used = float(state["counters"].get("wall_time", 0.0)) / 60
+    if resumed.time_limit_min and used >= resumed.time_limit_min and done < resumed.epochs:
+        # The limit counts the run's whole training time, so resuming under the same limit
+        # would train one epoch and stop again.
+        raise ValueError(f"{cfg.resume} has used {used:.1f} min of its time_limit_min={resumed.time_limit_min:g} "
+                         f"(the limit counts the whole run): give time_limit_min=M with M > {used:.1f}, "
+                         f"or time_limit_min=0 for none")
     return resumed, state, note
 
 

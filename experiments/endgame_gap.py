@@ -58,6 +58,7 @@ from msrs_torchrl.evaluation import (
     run_episodes,
     walked_back_pairs,
 )
+from msrs_torchrl.evaluation.modes import MODES
 from msrs_torchrl.figures.style import plt, save_figure
 from msrs_torchrl.planning import moves_lower_bound
 from msrs_torchrl.training.demonstrations import search_planner
@@ -237,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint", type=existing_file, default=Path("pretrained/factorised20_mixed.pt"))
     parser.add_argument("--pairs", type=int, default=24)
     parser.add_argument("--start", choices=("line", "random"), default="line")
-    parser.add_argument("--mode", choices=("loop_free", "guarded", "opening", "sampled", "greedy"), default="loop_free")
+    parser.add_argument("--mode", choices=tuple(m for m in MODES if m != "search"), default="loop_free")
     parser.add_argument("--steps", type=int, nargs="*", default=None,
                         help="steps of the failed episodes to search from (default: 65%%, 80%% and 100%% of the "
                              "horizon; none: no searches)")

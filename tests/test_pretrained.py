@@ -160,7 +160,7 @@ def test_pretrained_fifty_module_distilled_policy():
     endgames at 20, 30 and 50 modules): measured 64% loop-free and 74% guarded on the 100 line ->
     growth goals of the 50-module row, against 54% and 58% (docs/large-n.md). Sixteen seeded
     displaced-module endgames at 50 modules, 60 steps, guarded: 7 solved (factorised20_mixed.pt:
-    6). Deterministic: a floor against regression, not against noise."""
+    6); guarded-sampled (seeded): 11. Deterministic: a floor against regression, not against noise."""
     from msrs_torchrl.evaluation import displaced_module_pairs
     from msrs_torchrl.planning import PathNotFoundError, plan, policy_rollout
 
@@ -171,6 +171,9 @@ def test_pretrained_fifty_module_distilled_policy():
     starts, goals = displaced_module_pairs(50, 16, torch.Generator().manual_seed(123))
     guarded = msrs_torchrl.run_episodes(policy, starts, goals, 60, mode="guarded", seed=5)
     assert guarded.success_rate >= 6 / 16
+    # the same endgames with each move drawn from the policy (seeded): measured 11 of 16
+    drawn = msrs_torchrl.run_episodes(policy, starts, goals, 60, mode="guarded_sampled", seed=5)
+    assert drawn.success_rate >= 9 / 16
     # plan(method="rollout", guarded=True), one pair at a time, plays the same moves as the
     # batched mode; on some of these pairs the guard changes the plan (measured: 6 moves, not 8)
     changed = 0

@@ -15,6 +15,7 @@ from msrs_torchrl.networks import make_actor
 from msrs_torchrl.planning import (
     PathNotFoundError,
     configuration_hash,
+    drawn_ranking,
     loop_free_actions,
     plan,
     policy_rollout,
@@ -241,6 +242,43 @@ def test_guarded_loop_free_never_walls_in_a_goal_cell_where_a_candidate_does_not
     assert torch.equal(guarded.success, loop_free.success) and torch.equal(guarded.moves, loop_free.moves)
     opened = run_episodes(policy_of(Uniform, 6), few_starts, few_goals, max_steps=24, mode="opening", seed=1)
     assert torch.equal(opened.actions, loop_free.actions)
+
+
+def test_drawn_ranking_makes_the_first_fresh_candidate_a_draw_from_the_policy_over_the_fresh_actions():
+    """Gumbel-top-k: with the most probable action's successor visited, loop_free_actions on
+    drawn_ranking's scores picks each other valid action as often as the policy restricted to
+    them says (20,000 draws, seeded: the counts are fixed, not flaky)."""
+    positions = lattice.line_configuration(4)[None].expand(20_000, 4, 3)
+    mask = lattice.valid_action_mask(positions)
+    valid = mask[0].nonzero().squeeze(-1)[:4]  # four valid actions, the rest masked out
+    mask = torch.zeros_like(mask)
+    mask[:, valid] = True
+    log_probs = torch.full(mask.shape, -torch.inf)
+    log_probs[:, valid] = torch.log(torch.tensor([0.5, 0.3, 0.15, 0.05]))
+    visited = configuration_hash(lattice.apply_actions(positions[:1], valid[:1])).expand(20_000, 1)
+    chosen = loop_free_actions(drawn_ranking(log_probs, torch.Generator().manual_seed(0)), mask, positions, visited)
+    share = (chosen[:, None] == valid[None]).double().mean(0)
+    assert share[0] == 0.0  # leads back
+    expected = torch.tensor([0.0, 0.6, 0.3, 0.1], dtype=torch.float64)  # 0.3, 0.15, 0.05 over 0.5
+    assert torch.allclose(share, expected, atol=0.015), share  # 0.015: over 4 standard errors
+
+
+@pytest.mark.parametrize("mode", ["loop_free_sampled", "guarded_sampled"])
+def test_sampled_loop_free_modes_never_revisit_and_follow_their_seed(mode):
+    policy = policy_of(Uniform, 5)
+    starts, goals = pairs(5, 16, seed=1)
+    first, again, other = (run_episodes(policy, starts, goals, max_steps=20, mode=mode, seed=seed) for seed in (3, 3, 4))
+    assert torch.equal(first.actions, again.actions) and not torch.equal(first.actions, other.actions)
+    for start, actions in zip(starts, first.actions):
+        states = [start]
+        for a in actions.tolist():
+            if a < 0:
+                break
+            states.append(lattice.apply_actions(states[-1], torch.tensor(a)))
+        hashes = configuration_hash(torch.stack(states)).tolist()
+        assert len(hashes) == len(set(hashes)), "a loop-free episode came back to a configuration"
+    greedy = run_episodes(policy, starts, goals, max_steps=20, mode="loop_free", seed=3)
+    assert not torch.equal(first.actions, greedy.actions)  # drawn, not the uniform policy's first index
 
 
 def test_search_mode_of_run_episodes_plays_the_plans_in_the_env():

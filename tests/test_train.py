@@ -348,6 +348,19 @@ def test_time_limit_stops_after_the_epoch_that_crosses_it_and_checkpoints_there(
     assert state["counters"]["epoch"] == 1 and (tmp_path / "policy.pt").is_file()
 
 
+def test_resume_after_a_time_limit_stop_asks_for_a_larger_limit(tmp_path, run_script_in_process):
+    train_tiny(tmp_path, "epochs=3", "time_limit_min=0.0001")
+    before = (tmp_path / "checkpoints" / "last.pt").read_bytes()
+    again = run_script_in_process("train", f"resume={tmp_path}")  # same limit: it would stop after one epoch
+    assert again.returncode == 2
+    line = again.stderr.strip().splitlines()[-1]
+    assert line.startswith(f"error: {tmp_path} has used ") and "of its time_limit_min=0.0001" in line, again.stderr
+    assert (tmp_path / "checkpoints" / "last.pt").read_bytes() == before
+    more = run_script_in_process("train", f"resume={tmp_path}", "time_limit_min=0")
+    assert more.returncode == 0, more.stderr[-3000:]
+    assert json.loads((tmp_path / "results.json").read_text())["epochs"] == 3
+
+
 def test_on_epoch_hook_sees_every_epoch_and_its_time_is_not_training_time(tmp_path):
     import time
 

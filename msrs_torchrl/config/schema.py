@@ -24,8 +24,9 @@ from msrs_torchrl.networks import NETWORK_KINDS
 __all__ = ["TrainConfig", "EvaluateConfig", "PlanConfig", "register_configs", "MODES", "PROTOCOLS", "PLAN_METHODS", "LOGGER_BACKENDS"]
 
 #: How a policy is run at test time: ``sampled`` from it (the published code), ``greedy`` (the
-#: most probable valid action), ``loop_free`` (greedy, never back to a visited configuration)
-#: or ``search`` (policy-guided beam search, its plan played move by move).
+#: most probable valid action), ``loop_free`` (greedy, never back to a visited configuration),
+#: its rule variants (``guarded``, ``opening``, ``loop_free_sampled``, ``guarded_sampled``) or
+#: ``search`` (policy-guided beam search, its plan played move by move).
 MODES = EVAL_MODE_NAMES  # evaluation modes by name: msrs_torchrl.evaluation.modes.EVAL_MODES
 #: Test protocols of ``evaluate.py``: (start sampler, goal sampler).
 PROTOCOLS = {"paper": ("line", "growth"), "general": ("random", "uniform")}
@@ -261,7 +262,7 @@ class EvaluateConfig:
 #: ``plan.py method=...`` (as :data:`msrs_torchrl.planning.METHODS`).
 PLAN_METHODS = ("auto", "exact", "bounded", "search", "rollout")
 #: ``plan.py method=rollout``: how the policy picks each move (the modes of ``run_episodes``).
-ROLLOUT_MODES = ("greedy", "loop_free", "guarded", "opening")
+ROLLOUT_MODES = ("greedy", "loop_free", "guarded", "opening", "guarded_sampled")
 
 
 @dataclass

@@ -13,11 +13,12 @@ import torch
 from torchrl.envs.utils import ExplorationType
 
 from msrs_torchrl import lattice
-from msrs_torchrl.planning.rollout import loop_free_actions
+from msrs_torchrl.planning.rollout import drawn_ranking, loop_free_actions
 from msrs_torchrl.planning.search import policy_log_probs, policy_search_batch
 from msrs_torchrl.planning.states import configuration_hash
 
-__all__ = ["EVAL_MODES", "MODES", "PolicyMode", "SampledMode", "GreedyMode", "LoopFreeMode", "GuardedMode", "OpeningMode", "SearchMode"]
+__all__ = ["EVAL_MODES", "MODES", "PolicyMode", "SampledMode", "GreedyMode", "LoopFreeMode", "GuardedMode", "OpeningMode",
+           "LoopFreeSampledMode", "GuardedSampledMode", "SearchMode"]
 
 
 class PolicyMode:
@@ -52,6 +53,7 @@ class LoopFreeMode(PolicyMode):
 
     guard = False  # GuardedMode: never wall in an empty goal cell where a candidate does not
     opening = False  # OpeningMode: and open a walled-in one where a candidate does
+    sampled = False  # LoopFreeSampledMode: candidates ranked by a draw from the policy
 
     def __init__(self, policy, starts, goals, max_steps, beam_width, device):
         super().__init__(policy, starts, goals, max_steps, beam_width, device)
@@ -60,6 +62,8 @@ class LoopFreeMode(PolicyMode):
     def actions(self, td, t: int) -> torch.Tensor:
         log_probs = policy_log_probs(self.policy, td["positions"].to(self.device), td["desired_goal"].to(self.device),
                                      td["action_mask"].to(self.device)).cpu()
+        if self.sampled:  # torch's global generator, seeded by run_episodes
+            log_probs = drawn_ranking(log_probs)
         return loop_free_actions(log_probs, td["action_mask"], td["positions"], self.visited,
                                  goals=td["desired_goal"] if self.guard else None, opening=self.opening)
 
@@ -83,6 +87,23 @@ class OpeningMode(GuardedMode):
     walls a cell in, but leaves one walled in until the policy happens to move a wall away."""
 
     opening = True
+
+
+class LoopFreeSampledMode(LoopFreeMode):
+    """Loop-free, with the candidates ranked by a draw from the policy instead of by
+    probability: an action drawn from the policy over the valid actions that lead somewhere new
+    (the sampled mode without its returns; the loop-free mode without its fixed choice, so an
+    endgame that loop-free greedy wanders through gets other tries)."""
+
+    sampled = True
+
+
+class GuardedSampledMode(GuardedMode):
+    """Guarded, with the candidates ranked by a draw from the policy (as
+    :class:`LoopFreeSampledMode`): the first drawn candidate that is fresh and walls in no more
+    empty goal cells than there are now."""
+
+    sampled = True
 
 
 class SearchMode(PolicyMode):
@@ -109,7 +130,8 @@ class SearchMode(PolicyMode):
 #: Evaluation mode name -> class.
 EVAL_MODES: dict[str, type[PolicyMode]] = {
     "sampled": SampledMode, "greedy": GreedyMode, "loop_free": LoopFreeMode, "guarded": GuardedMode,
-    "opening": OpeningMode, "search": SearchMode,
+    "opening": OpeningMode, "loop_free_sampled": LoopFreeSampledMode, "guarded_sampled": GuardedSampledMode,
+    "search": SearchMode,
 }
 #: The names of :data:`EVAL_MODES` (config choices).
 MODES = tuple(EVAL_MODES)

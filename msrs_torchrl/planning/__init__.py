@@ -27,7 +27,7 @@ from msrs_torchrl.planning.exact import (
     shortest_path_lengths,
 )
 from msrs_torchrl.planning.planner import METHODS, PlanResult, plan, plan_with_details
-from msrs_torchrl.planning.rollout import loop_free_actions, policy_rollout
+from msrs_torchrl.planning.rollout import drawn_ranking, loop_free_actions, policy_rollout
 from msrs_torchrl.planning.search import policy_search, policy_search_batch
 from msrs_torchrl.planning.states import configuration_hash
 
@@ -45,6 +45,7 @@ __all__ = [
     "policy_search",
     "policy_search_batch",
     "policy_rollout",
+    "drawn_ranking",
     "loop_free_actions",
     "configuration_hash",
     "moves_lower_bound",

@@ -11,11 +11,20 @@ from msrs_torchrl.planning.inputs import check_policy_modules
 from msrs_torchrl.planning.search import _check_single, policy_log_probs
 from msrs_torchrl.planning.states import configuration_hash
 
-__all__ = ["loop_free_actions", "policy_rollout"]
+__all__ = ["drawn_ranking", "loop_free_actions", "policy_rollout"]
 
 
 #: Successors built first per row: the most probable valid actions (at 50 modules, 8 of 2,401).
 LOOP_FREE_CANDIDATES = 8
+
+
+def drawn_ranking(log_probs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """``log_probs`` plus Gumbel noise (Gumbel-top-k): ranked by these scores, the actions come
+    in the order of draws without replacement from the policy, so the first of any subset (say,
+    :func:`loop_free_actions`' fresh candidates) is a draw from the policy over that subset."""
+    device = log_probs.device if generator is None else generator.device  # a CPU generator for a GPU policy
+    uniform = torch.rand(log_probs.shape, generator=generator, device=device).to(log_probs.device)
+    return log_probs - torch.log(-torch.log(uniform.clamp_(1e-12, 1 - 1e-12)))
 
 
 def loop_free_actions(
@@ -91,18 +100,21 @@ def _revisits(successors: torch.Tensor, visited: torch.Tensor) -> torch.Tensor:
 
 @torch.no_grad()
 def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True, guarded: bool = False,
-                   opening: bool = False) -> list[int]:
+                   opening: bool = False, sampled: bool = False, seed: int = 0) -> list[int]:
     """The actions of one greedy (``loop_free``: loop-free greedy; ``guarded``: loop-free greedy
     that walls in no empty goal cell where a candidate does not; ``opening``: guarded, and
     first moving a wall away from a walled-in goal cell where a candidate does;
-    :func:`loop_free_actions`) episode of ``policy`` from ``start (n, 3)`` to ``goal``; raises
+    :func:`loop_free_actions`) episode of ``policy`` from ``start (n, 3)`` to ``goal``;
+    ``sampled``: the loop-free candidates ranked by a draw from the policy
+    (:func:`drawn_ranking`, seeded by ``seed``) instead of by probability. Raises
     :class:`~msrs_torchrl.planning.PathNotFoundError` if the goal is not reached within
     ``max_steps`` moves."""
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
         raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
     guarded = guarded or opening
-    if guarded and not loop_free:
-        raise ValueError("guarded=True and opening=True need loop_free=True (the guard picks among loop-free candidates)")
+    if (guarded or sampled) and not loop_free:
+        raise ValueError("guarded=True, opening=True and sampled=True need loop_free=True (they pick among loop-free candidates)")
+    generator = torch.Generator().manual_seed(int(seed)) if sampled else None
     current = _check_single(start, None, "start", origin=True)[None]
     goal = _check_single(goal, current.shape[1], "goal", origin=False)
     check_policy_modules(policy, current.shape[1])
@@ -113,6 +125,8 @@ def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True, 
             return plan
         mask = lattice.valid_action_mask(current)
         log_probs = policy_log_probs(policy, current, goal, mask)
+        if sampled:
+            log_probs = drawn_ranking(log_probs, generator)
         if loop_free:
             action = loop_free_actions(log_probs, mask, current, visited, goals=goal[None] if guarded else None,
                                        opening=opening)
@@ -123,6 +137,7 @@ def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True, 
         plan.append(int(action))
     if bool(lattice.matches_goal(current, goal[None])):
         return plan
-    kind = "loop-free greedy (opening)" if opening else "loop-free greedy (guarded)" if guarded \
-        else "loop-free greedy" if loop_free else "greedy"
+    kind = ("loop-free sampled" if sampled else "loop-free greedy") if loop_free else "greedy"
+    if guarded:
+        kind += " (opening)" if opening else " (guarded)"
     raise PathNotFoundError(f"the {kind} policy did not reach the goal within {max_steps} moves; try method='search'")

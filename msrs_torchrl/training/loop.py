@@ -277,7 +277,9 @@ def _train(cfg: DictConfig, run_dir: Path, resume_state: dict | None, on_epoch, 
             log.info("stopped by %s after epoch %d", signal.Signals(stop.signum).name, counters.epoch)
             break
         if out_of_time:
-            log.info("time limit of %g min reached after epoch %d", cfg.time_limit_min, counters.epoch)
+            log.info("time limit of %g min reached after epoch %d of %d; to go on: python train.py resume=%s "
+                     "time_limit_min=M (M > %g: the limit counts the whole run)", cfg.time_limit_min, counters.epoch,
+                     cfg.epochs, run_dir, cfg.time_limit_min)
             break
         stop.epoch = counters.epoch  # a signal from here on stops after the next epoch
         collector.update_policy_weights_()
