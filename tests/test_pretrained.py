@@ -31,6 +31,26 @@ def test_pretrained_policy_on_fresh_goals(modules, greedy, floor):
     assert result.success_rate >= floor
 
 
+def test_a_sampled_rollout_of_a_pretrained_policy_is_valid_and_follows_its_seed():
+    from msrs_torchrl.evaluation import draw_pairs
+    from msrs_torchrl.planning import policy_rollout
+
+    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised8_paper.pt", num_modules=6)
+    starts, goals = draw_pairs(6, 4, torch.Generator().manual_seed(3), start="line")
+    differ = 0
+    for start, goal in zip(starts, goals):
+        first, again, other = (policy_rollout(policy, start, goal, max_steps=64, guarded=True, sampled=True, seed=seed)
+                               for seed in (1, 1, 2))
+        assert first == again
+        differ += first != other
+        end = start
+        for action in first:  # every move valid, and the last one reaches the goal
+            assert bool(lattice.valid_action_mask(end[None])[0, action])
+            end = lattice.apply_actions(end[None], torch.tensor([action]))[0]
+        assert bool(lattice.matches_goal(end[None], goal[None]))
+    assert differ == 4  # measured: another seed, another plan for each of the four
+
+
 def test_pretrained_eight_module_policy_guides_search_to_every_goal():
     """pretrained/mlp8_paper.pt (the paper's MLP at 8 modules, a baseline): measured over 20 x 100
     goals 68.75% loop-free greedy, and policy search solved 200 of 200 (README)."""

@@ -281,6 +281,18 @@ def test_sampled_loop_free_modes_never_revisit_and_follow_their_seed(mode):
     assert not torch.equal(first.actions, greedy.actions)  # drawn, not the uniform policy's first index
 
 
+def test_a_sampled_rollout_checks_its_options():
+    policy = policy_of(Uniform, 5)
+    start, goal = (x[0] for x in pairs(5, 1, seed=6))
+    with pytest.raises(ValueError, match="need loop_free=True"):
+        policy_rollout(policy, start, goal, max_steps=30, loop_free=False, sampled=True)
+    with pytest.raises(ValueError, match="seed must be an int, got 'x'"):
+        policy_rollout(policy, start, goal, max_steps=30, sampled=True, seed="x")
+    with pytest.raises(PathNotFoundError, match="the loop-free sampled \\(guarded\\) policy did not reach the goal within 3 "
+                       "moves; try another seed or method='search'"):
+        policy_rollout(policy, start, goal, max_steps=3, guarded=True, sampled=True)
+
+
 def test_search_mode_of_run_episodes_plays_the_plans_in_the_env():
     policy = policy_of(Uniform, 4)
     starts, goals = pairs(4, 10, seed=2)

@@ -114,7 +114,9 @@ def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True, 
     guarded = guarded or opening
     if (guarded or sampled) and not loop_free:
         raise ValueError("guarded=True, opening=True and sampled=True need loop_free=True (they pick among loop-free candidates)")
-    generator = torch.Generator().manual_seed(int(seed)) if sampled else None
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ValueError(f"seed must be an int, got {seed!r}")
+    generator = torch.Generator().manual_seed(seed) if sampled else None
     current = _check_single(start, None, "start", origin=True)[None]
     goal = _check_single(goal, current.shape[1], "goal", origin=False)
     check_policy_modules(policy, current.shape[1])
@@ -140,4 +142,5 @@ def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True, 
     kind = ("loop-free sampled" if sampled else "loop-free greedy") if loop_free else "greedy"
     if guarded:
         kind += " (opening)" if opening else " (guarded)"
-    raise PathNotFoundError(f"the {kind} policy did not reach the goal within {max_steps} moves; try method='search'")
+    retry = "another seed or method='search'" if sampled else "method='search'"
+    raise PathNotFoundError(f"the {kind} policy did not reach the goal within {max_steps} moves; try {retry}")
