@@ -16,7 +16,7 @@ protocol: paper           # paper: line start, random-growth goals; general: ran
 goal_sampler: null        # null: the protocol's; growth: the paper's random growth; uniform: uniform over all shapes
 start: null               # null: the protocol's; line: the paper's straight line along y; random: random labelled configurations
 pairs_file: null          # JSON list of {"start": [[x,y,z],...], "goal": [...]}: every round runs these pairs instead
-modes: [sampled, greedy]  # sampled: drawn from the policy (published code); greedy: most probable valid action; also loop_free, guarded, opening, loop_free_sampled, guarded_sampled, search
+modes: [sampled, greedy]  # sampled: drawn from the policy (published code); greedy: most probable valid action; also loop_free, guarded, opening, loop_free_sampled, guarded_sampled, opening_sampled, search
 beam_width: 512           # beam of modes=[search] (policy-guided beam search, at most max_steps moves)
 mask: null                # null: as trained; true: mask invalid actions; false: unmasked actor, invalid actions are no-ops
 planner: true             # compare with the exact BFS planner's optimal number of moves (cached per distinct goal), up to 9 modules; above, with the lower bound

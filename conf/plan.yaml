@@ -14,11 +14,11 @@ method: auto              # auto: policy search (beam_widths), then bounded, the
 num_modules: null         # module count where start and goal are both shapes (else: the file's; a mismatch is an error); modules=N also works
 protocol: null            # which shipped model: paper (line starts), general (random starts); null: paper from the line, else general
 checkpoint: null          # a policy file (policy.pt, checkpoints/last.pt) instead of the shipped model the registry names
-seed: 0                   # seeds the random shapes (growth, uniform, random) and rollout_mode=guarded_sampled's draws
+seed: 0                   # seeds the random shapes (growth, uniform, random) and the sampled rollout modes' draws
 beam_widths: null         # method=auto: the beams tried in turn before the exact planner; null: [512, 4096] to 13 modules, [64, 256] above
 beam_width: 512           # method=search: the beam
 max_moves: null           # the longest plan searched for (auto and search: the search depth; rollout: its steps; exact: its depth); null: 64, or the training horizon where longer (80 at 14 modules, 160 at 20)
-rollout_mode: guarded_sampled  # method=rollout: how the policy picks each move: greedy, loop_free, guarded (walls in no empty goal cell), opening (guarded, and moves a wall away from a walled-in one first) or guarded_sampled (guarded, each move drawn from the policy, seeded by seed); docs/evaluation.md
+rollout_mode: opening_sampled  # method=rollout: how the policy picks each move: greedy, loop_free, guarded (walls in no empty goal cell), opening (guarded, and moves a wall away from a walled-in one first), guarded_sampled or opening_sampled (those two with each move drawn from the policy, seeded by seed); docs/evaluation.md
 weight: 1.1               # method=bounded (and auto's fallback): the certified bound, length <= weight x optimum
 exact_fallback: true      # method=auto: certified search (bounded, then A*, 120 s each) as the last resort (false: fail instead)
 out: plan.json            # the plan: "actions" (global action indices) and "states" (the start, then the configuration after each move); null: none

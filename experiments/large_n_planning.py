@@ -14,7 +14,8 @@ grown shapes, relabelled; goals grown at random, seeded) and the horizon
   (``msrs_torchrl.evaluation.run_episodes``; ``--guarded``: also the guarded mode, loop-free
   that walls in no empty goal cell where it need not; ``--opening``: also the opening mode,
   guarded that first moves a wall away from a walled-in goal cell; ``--guarded-sampled``: also
-  guarded with actions drawn from the policy, seeded by ``--seed``), each success rate with its 95% Wilson
+  guarded with actions drawn from the policy, seeded by ``--seed``; ``--opening-sampled``: the
+  same for the opening mode), each success rate with its 95% Wilson
   interval (``success_ci95``); time per plan is the batch's time over the pairs;
 - *policy search*: :func:`msrs_torchrl.planning.policy_search` on the first ``--search-goals``
   pairs, one at a time (latency), at ``--beam`` (once more at 4x the width where that finds
@@ -167,7 +168,7 @@ def measure(policy_file: Path, n: int, goals: int, search_goals: int, beam: int,
 SAME_RUN = ("start", "pairs", "max_steps", "checkpoint", "seed", "search_beam")
 #: The policy-alone modes beyond sampled and loop-free that a row may hold (one rule each, no
 #: search), and how the figure draws each.
-RULES = {"guarded": "^:", "opening": "v:", "guarded_sampled": "d:"}
+RULES = {"guarded": "^:", "opening": "v:", "guarded_sampled": "d:", "opening_sampled": "P:"}
 
 
 def _rules_in(rows: list[dict]) -> list[str]:
@@ -278,6 +279,8 @@ def main() -> None:
                         help="the policy alone in the opening mode too (guarded, moving a wall away from a walled-in goal cell first)")
     parser.add_argument("--guarded-sampled", action="store_true",
                         help="the policy alone in the guarded-sampled mode too (guarded, actions drawn from the policy)")
+    parser.add_argument("--opening-sampled", action="store_true",
+                        help="the policy alone in the opening-sampled mode too (opening, actions drawn from the policy)")
     parser.add_argument("--figure", type=Path, default=None, help="default: beside --out, .png")
     parser.add_argument("--from-json", type=existing_file, nargs="+", default=None,
                         help="measure nothing: the table and the figure of the rows in these files (earlier --out)")

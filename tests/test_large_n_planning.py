@@ -54,15 +54,17 @@ def test_a_stopped_measurement_resumes_with_the_plans_it_made(lnp, tmp_path, mon
 
 
 def test_the_rule_modes_are_columns_of_their_rows_only(lnp):
-    guarded = lnp.measure(CHECKPOINT, 4, goals=3, search_goals=0, beam=2, start="line", seed=5, rules=("guarded", "opening", "guarded_sampled"))
+    guarded = lnp.measure(CHECKPOINT, 4, goals=3, search_goals=0, beam=2, start="line", seed=5, rules=("guarded", "opening", "guarded_sampled", "opening_sampled"))
     plain = lnp.measure(CHECKPOINT, 4, goals=3, search_goals=0, beam=2, start="line", seed=5)
     assert "guarded" not in plain
     # at 4 modules no goal cell can be walled in: the guard changes nothing
     assert guarded["guarded"]["success"] == guarded["loop_free"]["success"]
     assert guarded["guarded"]["moves_mean"] == guarded["loop_free"]["moves_mean"] == guarded["opening"]["moves_mean"]
     header, _, with_guard, without = lnp.table([guarded, plain]).splitlines()
-    assert "| guarded (95% interval) | opening (95% interval) | guarded_sampled (95% interval) |" in header
+    assert "| guarded (95% interval) | opening (95% interval) | guarded_sampled (95% interval) | opening_sampled (95% interval) |" in header
     assert len(guarded["guarded_sampled"]["solved"]) == 3
+    # at 4 modules opening never applies: with the same draws, the guarded-sampled episodes
+    assert guarded["opening_sampled"]["solved"] == guarded["guarded_sampled"]["solved"]
     assert len(with_guard.split("|")) == len(without.split("|")) == len(header.split("|"))
     assert "guarded" not in lnp.table([plain])
     resumed = lnp.measure(CHECKPOINT, 4, goals=3, search_goals=0, beam=2, start="line", seed=5, previous=plain, rules=("guarded",))

@@ -180,7 +180,7 @@ BAD = {
     "not an int": (["start=line", "goal=growth", "modules=6", "beam_width=wide"], "^error: beam_width: 'wide' is not an int$"),
     "not a bool": (["start=line", "goal=growth", "modules=6", "exact_fallback=maybe"], "^error: exact_fallback: 'maybe' is not a bool"),
     "bad rollout mode": (["start=line", "goal=growth", "modules=6", "method=rollout", "rollout_mode=careful"],
-                         r"^error: invalid config value rollout_mode='careful': must be one of \('greedy', 'loop_free', 'guarded', 'opening', 'guarded_sampled'\)$"),
+                         r"^error: invalid config value rollout_mode='careful': must be one of \('greedy', 'loop_free', 'guarded', 'opening', 'guarded_sampled', 'opening_sampled'\)$"),
     "MLP of another size": (["start=line", ("goal", GOAL6), f"checkpoint={ROOT / 'pretrained' / 'mlp4_paper.pt'}"], "trained for 4 modules, but 6 modules were asked for"),
 }
 
@@ -218,10 +218,11 @@ def test_shapes_and_the_exact_method_in_process(tmp_path, monkeypatch, run_scrip
     assert plan["optimal"] and plan["model"] is None
 
 
-def test_the_rollout_method_plays_the_guarded_sampled_mode_unless_told_otherwise(tmp_path, monkeypatch, run_script_in_process):
+def test_the_rollout_method_plays_the_opening_sampled_mode_unless_told_otherwise(tmp_path, monkeypatch, run_script_in_process):
     monkeypatch.chdir(tmp_path)
     plans = {}
-    for extra, used in (((), "rollout (guarded, sampled)"), (("rollout_mode=opening",), "rollout (opening)"),
+    for extra, used in (((), "rollout (opening, sampled)"), (("rollout_mode=guarded_sampled",), "rollout (guarded, sampled)"),
+                        (("rollout_mode=opening",), "rollout (opening)"),
                         (("rollout_mode=guarded",), "rollout (guarded)"), (("rollout_mode=loop_free",), "rollout")):
         result = run_script_in_process("plan", "start=line", "goal=growth", "modules=6", "seed=3", "method=rollout",
                                        "threads=1", "out=p.json", *extra)
@@ -232,7 +233,7 @@ def test_the_rollout_method_plays_the_guarded_sampled_mode_unless_told_otherwise
         plans[used] = plan["actions"]
     again = run_script_in_process("plan", "start=line", "goal=growth", "modules=6", "seed=3", "method=rollout",
                                   "threads=1", "out=p.json")
-    assert again.returncode == 0 and json.loads((tmp_path / "p.json").read_text())["actions"] == plans["rollout (guarded, sampled)"]
+    assert again.returncode == 0 and json.loads((tmp_path / "p.json").read_text())["actions"] == plans["rollout (opening, sampled)"]
 
 
 def test_fourteen_modules_from_the_line_with_the_defaults_in_process(tmp_path, monkeypatch, run_script_in_process):

@@ -191,9 +191,11 @@ def test_pretrained_fifty_module_distilled_policy():
     starts, goals = displaced_module_pairs(50, 16, torch.Generator().manual_seed(123))
     guarded = msrs_torchrl.run_episodes(policy, starts, goals, 60, mode="guarded", seed=5)
     assert guarded.success_rate >= 6 / 16
-    # the same endgames with each move drawn from the policy (seeded): measured 11 of 16
-    drawn = msrs_torchrl.run_episodes(policy, starts, goals, 60, mode="guarded_sampled", seed=5)
-    assert drawn.success_rate >= 9 / 16
+    # the same endgames with each move drawn from the policy (seeded): measured 11 of 16, and 11
+    # with the opening rule as well (opening alone: 12)
+    for mode in ("guarded_sampled", "opening_sampled"):
+        drawn = msrs_torchrl.run_episodes(policy, starts, goals, 60, mode=mode, seed=5)
+        assert drawn.success_rate >= 9 / 16, mode
     # plan(method="rollout", guarded=True), one pair at a time, plays the same moves as the
     # batched mode; on some of these pairs the guard changes the plan (measured: 6 moves, not 8)
     changed = 0

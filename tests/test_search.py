@@ -263,7 +263,7 @@ def test_drawn_ranking_makes_the_first_fresh_candidate_a_draw_from_the_policy_ov
     assert torch.allclose(share, expected, atol=0.015), share  # 0.015: over 4 standard errors
 
 
-@pytest.mark.parametrize("mode", ["loop_free_sampled", "guarded_sampled"])
+@pytest.mark.parametrize("mode", ["loop_free_sampled", "guarded_sampled", "opening_sampled"])
 def test_sampled_loop_free_modes_never_revisit_and_follow_their_seed(mode):
     policy = policy_of(Uniform, 5)
     starts, goals = pairs(5, 16, seed=1)

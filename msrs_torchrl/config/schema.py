@@ -25,7 +25,8 @@ __all__ = ["TrainConfig", "EvaluateConfig", "PlanConfig", "register_configs", "M
 
 #: How a policy is run at test time: ``sampled`` from it (the published code), ``greedy`` (the
 #: most probable valid action), ``loop_free`` (greedy, never back to a visited configuration),
-#: its rule variants (``guarded``, ``opening``, ``loop_free_sampled``, ``guarded_sampled``) or
+#: its rule variants (``guarded``, ``opening``, ``loop_free_sampled``, ``guarded_sampled``,
+#: ``opening_sampled``) or
 #: ``search`` (policy-guided beam search, its plan played move by move).
 MODES = EVAL_MODE_NAMES  # evaluation modes by name: msrs_torchrl.evaluation.modes.EVAL_MODES
 #: Test protocols of ``evaluate.py``: (start sampler, goal sampler).
@@ -262,7 +263,7 @@ class EvaluateConfig:
 #: ``plan.py method=...`` (as :data:`msrs_torchrl.planning.METHODS`).
 PLAN_METHODS = ("auto", "exact", "bounded", "search", "rollout")
 #: ``plan.py method=rollout``: how the policy picks each move (the modes of ``run_episodes``).
-ROLLOUT_MODES = ("greedy", "loop_free", "guarded", "opening", "guarded_sampled")
+ROLLOUT_MODES = ("greedy", "loop_free", "guarded", "opening", "guarded_sampled", "opening_sampled")
 
 
 @dataclass

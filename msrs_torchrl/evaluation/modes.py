@@ -18,7 +18,7 @@ from msrs_torchrl.planning.search import policy_log_probs, policy_search_batch
 from msrs_torchrl.planning.states import configuration_hash
 
 __all__ = ["EVAL_MODES", "MODES", "PolicyMode", "SampledMode", "GreedyMode", "LoopFreeMode", "GuardedMode", "OpeningMode",
-           "LoopFreeSampledMode", "GuardedSampledMode", "SearchMode"]
+           "LoopFreeSampledMode", "GuardedSampledMode", "OpeningSampledMode", "SearchMode"]
 
 
 class PolicyMode:
@@ -106,6 +106,13 @@ class GuardedSampledMode(GuardedMode):
     sampled = True
 
 
+class OpeningSampledMode(OpeningMode):
+    """Opening, with the candidates ranked by a draw from the policy (as
+    :class:`LoopFreeSampledMode`)."""
+
+    sampled = True
+
+
 class SearchMode(PolicyMode):
     """The plan of :func:`~msrs_torchrl.planning.policy_search` (``beam_width``, at most
     ``max_steps`` moves; :func:`~msrs_torchrl.planning.policy_search_batch`, so many pairs
@@ -131,7 +138,7 @@ class SearchMode(PolicyMode):
 EVAL_MODES: dict[str, type[PolicyMode]] = {
     "sampled": SampledMode, "greedy": GreedyMode, "loop_free": LoopFreeMode, "guarded": GuardedMode,
     "opening": OpeningMode, "loop_free_sampled": LoopFreeSampledMode, "guarded_sampled": GuardedSampledMode,
-    "search": SearchMode,
+    "opening_sampled": OpeningSampledMode, "search": SearchMode,
 }
 #: The names of :data:`EVAL_MODES` (config choices).
 MODES = tuple(EVAL_MODES)

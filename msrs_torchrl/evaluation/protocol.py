@@ -82,7 +82,7 @@ def evaluate_policy(
     ``pairs`` (``starts, goals`` of ``(P, n, 3)``) replaces the generated goals: every round
     runs all pairs (rounds then differ only in the sampled actions). ``modes`` may be any of
     :data:`~msrs_torchrl.config.MODES`: besides the default two, ``loop_free`` and its rule variants
-    (``guarded``, ``opening``, ``loop_free_sampled``, ``guarded_sampled``) and ``search`` (policy-guided beam search of ``beam_width``; see
+    (``guarded``, ``opening``, ``loop_free_sampled``, ``guarded_sampled``, ``opening_sampled``) and ``search`` (policy-guided beam search of ``beam_width``; see
     :func:`~msrs_torchrl.evaluation.run_episodes`).
     """
     generator = torch.Generator().manual_seed(int(seed))

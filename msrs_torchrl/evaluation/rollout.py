@@ -54,7 +54,7 @@ def run_episodes(
     (actions drawn from the policy; ``seed`` seeds torch's global generator they use),
     ``"greedy"`` (the most probable valid action), ``"loop_free"`` (the most probable valid
     action that leads to a configuration not yet visited in the episode), its rule variants
-    (``"guarded"``, ``"opening"``, ``"loop_free_sampled"``, ``"guarded_sampled"``: the classes of
+    (``"guarded"``, ``"opening"``, ``"loop_free_sampled"``, ``"guarded_sampled"``, ``"opening_sampled"``: the classes of
     :mod:`~msrs_torchrl.evaluation.modes`; the sampled ones draw with ``seed``) or ``"search"`` (the
     plan of :func:`~msrs_torchrl.planning.policy_search` with ``beam_width``, at most
     ``max_steps`` moves, played move by move). ``greedy=True/False`` is the older spelling of ``mode``.

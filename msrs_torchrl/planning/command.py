@@ -256,9 +256,9 @@ def _options(cfg: dict, n: int) -> dict:
     if method == "search":
         return {"beam_width": int(cfg["beam_width"]), "max_depth": depth}
     if method == "rollout":
-        mode = cfg.get("rollout_mode", "guarded_sampled")
+        mode = cfg.get("rollout_mode", "opening_sampled")
         return {"max_steps": depth, "loop_free": mode != "greedy", "guarded": mode.startswith("guarded"),
-                "opening": mode == "opening", "sampled": mode == "guarded_sampled", "seed": int(cfg.get("seed", 0))}
+                "opening": mode.startswith("opening"), "sampled": mode.endswith("_sampled"), "seed": int(cfg.get("seed", 0))}
     widths = cfg.get("beam_widths")
     widths = default_beam_widths(n) if widths is None else tuple(int(w) for w in widths)
     return {"beam_widths": widths, "max_depth": depth, "exact": bool(cfg["exact_fallback"]),
