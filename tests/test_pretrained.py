@@ -32,7 +32,7 @@ def test_pretrained_policy_on_fresh_goals(modules, greedy, floor):
 
 
 def test_a_sampled_rollout_of_a_pretrained_policy_is_valid_and_follows_its_seed():
-    from msrs_torchrl.evaluation import draw_pairs
+    from msrs_torchrl.evaluation import draw_pairs, replay_states
     from msrs_torchrl.planning import policy_rollout
 
     policy = msrs_torchrl.load_policy(PRETRAINED / "factorised8_paper.pt", num_modules=6)
@@ -43,11 +43,8 @@ def test_a_sampled_rollout_of_a_pretrained_policy_is_valid_and_follows_its_seed(
                                for seed in (1, 1, 2))
         assert first == again
         differ += first != other
-        end = start
-        for action in first:  # every move valid, and the last one reaches the goal
-            assert bool(lattice.valid_action_mask(end[None])[0, action])
-            end = lattice.apply_actions(end[None], torch.tensor([action]))[0]
-        assert bool(lattice.matches_goal(end[None], goal[None]))
+        end = replay_states(start, first)[-1]  # raises on a forbidden move
+        assert bool(lattice.matches_goal(end, goal))
     assert differ == 4  # measured: another seed, another plan for each of the four
 
 

@@ -10,7 +10,7 @@ from torch import nn
 
 from msrs_torchrl import lattice
 from msrs_torchrl.envs import MSRSEnv
-from msrs_torchrl.evaluation import run_episodes
+from msrs_torchrl.evaluation import replay_states, run_episodes
 from msrs_torchrl.networks import make_actor
 from msrs_torchrl.planning import (
     PathNotFoundError,
@@ -138,19 +138,20 @@ def test_uniform_policy_and_a_wide_beam_give_the_exact_optimum():
         assert len(policy_search(policy, start, goal, beam_width=100_000)) == len(shortest_path(start, goal))
 
 
+def assert_never_revisits(starts, actions):
+    """Each episode (``actions`` padded with -1, as ``run_episodes`` gives them) replayed, move
+    by move checked, visits no configuration twice."""
+    for start, episode in zip(starts, actions):
+        hashes = configuration_hash(replay_states(start, episode)).tolist()
+        assert len(hashes) == len(set(hashes)), "a loop-free episode came back to a configuration"
+
+
 def test_loop_free_rollouts_never_revisit_a_configuration():
     policy = policy_of(Stubborn, 4)
     starts, goals = pairs(4, 16, seed=1)
     greedy = run_episodes(policy, starts, goals, max_steps=16, mode="greedy")
     loop_free = run_episodes(policy, starts, goals, max_steps=16, mode="loop_free")
-    for start, actions in zip(starts, loop_free.actions):
-        states = [start]
-        for a in actions.tolist():
-            if a < 0:
-                break
-            states.append(lattice.apply_actions(states[-1], torch.tensor(a)))
-        hashes = configuration_hash(torch.stack(states)).tolist()
-        assert len(hashes) == len(set(hashes)), "a loop-free episode came back to a configuration"
+    assert_never_revisits(starts, loop_free.actions)
     # the stubborn greedy policy loops (it revisits), the loop-free one explores instead
     assert loop_free.success.float().mean() >= greedy.success.float().mean()
     single = policy_rollout(policy, starts[0], goals[0], max_steps=200) if loop_free.success[0] else None
@@ -269,14 +270,7 @@ def test_sampled_loop_free_modes_never_revisit_and_follow_their_seed(mode):
     starts, goals = pairs(5, 16, seed=1)
     first, again, other = (run_episodes(policy, starts, goals, max_steps=20, mode=mode, seed=seed) for seed in (3, 3, 4))
     assert torch.equal(first.actions, again.actions) and not torch.equal(first.actions, other.actions)
-    for start, actions in zip(starts, first.actions):
-        states = [start]
-        for a in actions.tolist():
-            if a < 0:
-                break
-            states.append(lattice.apply_actions(states[-1], torch.tensor(a)))
-        hashes = configuration_hash(torch.stack(states)).tolist()
-        assert len(hashes) == len(set(hashes)), "a loop-free episode came back to a configuration"
+    assert_never_revisits(starts, first.actions)
     greedy = run_episodes(policy, starts, goals, max_steps=20, mode="loop_free", seed=3)
     assert not torch.equal(first.actions, greedy.actions)  # drawn, not the uniform policy's first index
 

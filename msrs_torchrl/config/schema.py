@@ -26,8 +26,7 @@ __all__ = ["TrainConfig", "EvaluateConfig", "PlanConfig", "register_configs", "M
 #: How a policy is run at test time: ``sampled`` from it (the published code), ``greedy`` (the
 #: most probable valid action), ``loop_free`` (greedy, never back to a visited configuration),
 #: its rule variants (``guarded``, ``opening``, ``loop_free_sampled``, ``guarded_sampled``,
-#: ``opening_sampled``) or
-#: ``search`` (policy-guided beam search, its plan played move by move).
+#: ``opening_sampled``) or ``search`` (policy-guided beam search, its plan played move by move).
 MODES = EVAL_MODE_NAMES  # evaluation modes by name: msrs_torchrl.evaluation.modes.EVAL_MODES
 #: Test protocols of ``evaluate.py``: (start sampler, goal sampler).
 PROTOCOLS = {"paper": ("line", "growth"), "general": ("random", "uniform")}
