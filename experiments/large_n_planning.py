@@ -46,10 +46,10 @@ import torch
 from matplotlib.ticker import NullLocator
 from tqdm import tqdm
 
-from msrs_torchrl.checkpoint import atomic_write_text, load_policy
+from msrs_torchrl.checkpoint import load_policy
 from msrs_torchrl.config.cli import existing_file
 from msrs_torchrl.envs import default_max_steps
-from msrs_torchrl.evaluation import draw_pairs, run_episodes, wilson_interval
+from msrs_torchrl.evaluation import draw_pairs, measure_rows, run_episodes, wilson_interval
 from msrs_torchrl.figures.style import plt, save_figure
 from msrs_torchrl.planning import PathNotFoundError, moves_lower_bound, policy_search
 
@@ -176,25 +176,6 @@ def _rules_in(rows: list[dict]) -> list[str]:
     return [m for m in RULES if any(m in r for r in rows)]
 
 
-def _previous_row(path: Path | None, n: int, settings: dict) -> dict | None:
-    """The row for ``n`` in an earlier ``--out`` file made with the same settings, else None."""
-    if path is None or not path.is_file():
-        return None
-    try:
-        rows = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    for row in rows if isinstance(rows, list) else []:
-        if isinstance(row, dict) and row.get("modules") == n and all(row.get(key) == settings[key] for key in SAME_RUN):
-            return row
-    return None
-
-
-def _write_rows(path: Path, rows: list[dict]) -> None:
-    """Whole or not at all: a stop while writing leaves the previous file."""
-    atomic_write_text(path, json.dumps(rows, indent=1) + "\n")
-
-
 def _pct(value) -> str:
     return "–" if value is None else f"{100 * value:.0f}%"
 
@@ -253,7 +234,9 @@ def figure(rows: list[dict], out: Path) -> Path:
         ax.xaxis.set_minor_locator(NullLocator())  # the y axis keeps its minor labels: a range within a decade has no major one
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)
-    fig.suptitle(f"Learned planning from the {rows[0]['start']} start, {Path(rows[0]['checkpoint']).name}")
+    starts = " and ".join(dict.fromkeys(r["start"] for r in rows))  # every row's, in order, once (--from-json joins files)
+    models = ", ".join(dict.fromkeys(Path(r["checkpoint"]).name for r in rows))
+    fig.suptitle(f"Learned planning from the {starts} start{'s' if ' and ' in starts else ''}, {models}")
     fig.tight_layout()
     return save_figure(fig, out)
 
@@ -302,23 +285,21 @@ def main() -> None:
             load_policy(args.checkpoint, num_modules=n)
         except ValueError as error:
             parser.exit(2, f"large_n_planning.py: error: {error}\n")
-    rows: list[dict] = []
-    for n in args.modules:
-        settings = {"start": args.start, "pairs": args.goals, "max_steps": default_max_steps(n),
-                    "checkpoint": str(args.checkpoint), "seed": args.seed, "search_beam": args.beam}
-        previous = _previous_row(args.out, n, settings) if args.resume else None
+    def settings(n):  # what a resumed row must share with this run (SAME_RUN)
+        return {"start": args.start, "pairs": args.goals, "max_steps": default_max_steps(n),
+                "checkpoint": str(args.checkpoint), "seed": args.seed, "search_beam": args.beam}
+
+    def one(n, previous, on_row):
         if previous is not None:
             print(f"{n} modules: resuming, {len(previous.get('search_plans', []))} plans already searched", flush=True)
+        # measure() writes the row after the policy alone and after every plan
+        row = measure(args.checkpoint, n, args.goals, args.search_goals, args.beam, args.start, args.seed,
+                      previous=previous, on_row=on_row, retry_depth=args.retry_depth,
+                      rules=tuple(m for m in RULES if getattr(args, m)))
+        print(f"{n} modules done: {json.dumps({k: v for k, v in row.items() if k != 'search_plans'})}", flush=True)
+        return row
 
-        def write(row, done=tuple(rows)):  # after every plan, so a stopped run keeps what it measured
-            if args.out:
-                _write_rows(args.out, [*done, row])
-
-        # measure() writes the row after the policy alone and after every plan, the last one included
-        rows.append(measure(args.checkpoint, n, args.goals, args.search_goals, args.beam, args.start, args.seed,
-                            previous=previous, on_row=write, retry_depth=args.retry_depth,
-                            rules=tuple(m for m in RULES if getattr(args, m))))
-        print(f"{n} modules done: {json.dumps({k: v for k, v in rows[-1].items() if k != 'search_plans'})}", flush=True)
+    rows = measure_rows(args.modules, settings, one, out=args.out, resume=args.resume)
     print(table(rows))
     target = args.figure or (args.out.with_suffix(".png") if args.out else None)
     if target:

@@ -11,7 +11,9 @@ Sources (all measured on this project's 2-core CPU with one torch thread; see ea
   ``factorised10_paper.pt``;
 - ``docs/results-data/large_n/zero_shot_*.json`` (``experiments/large_n_planning.py``, 14-50
   modules, line -> growth goals): the same policy file, zero-shot there;
-- ``--learned`` files: rows of the same script with a policy trained further (its own columns);
+- ``--learned`` files: rows of the same script with a policy trained further (its own columns;
+  ``--policy-mode`` names which of their policy-alone modes fills its policy-alone column, such as
+  ``opening_sampled``, ``plan.py method=rollout``'s default; loop-free by default);
 - ``docs/results-data/classical_peer*.json`` (``experiments/classical_peer.py``): Sung et
   al.'s planner (2015 version) against our policy search on the random start -> growth goal
   pairs it accepts (8, 10, 14 and 20 modules).
@@ -26,9 +28,13 @@ import argparse
 import json
 from pathlib import Path
 
+from msrs_torchrl.evaluation.modes import MODES
+
 ROOT = Path(__file__).resolve().parents[1]
 ASTAR = ROOT / "docs" / "figures" / "scaling_astar.json"
 LARGE_N = sorted((ROOT / "docs" / "results-data" / "large_n").glob("zero_shot_[0-9]*.json"))
+#: The policy-alone modes one may ask of a row (a row holds sampled, loop-free and those it measured).
+POLICY_MODES = tuple(m for m in MODES if m not in ("greedy", "search"))
 PEER = [ROOT / "docs" / "results-data" / f for f in ("classical_peer_8_10.json", "classical_peer_14.json", "classical_peer_20.json")]
 
 
@@ -48,14 +54,18 @@ def _rows_small(path: Path) -> list[dict]:
     return out
 
 
-def _rows_large(path: Path) -> list[dict]:
-    """Policy alone (loop-free) and policy search at 14-50 modules (line -> growth goals)."""
+def _rows_large(path: Path, mode: str = "loop_free") -> list[dict]:
+    """Policy alone (``mode``: loop-free unless said) and policy search at 14-50 modules (line
+    -> growth goals)."""
     out = []
     for r in json.loads(path.read_text()):
         if r.get("start", "line") != "line":
             continue
+        if mode not in r:
+            raise ValueError(f"{path}: the {r['modules']}-module row has no {mode} results (measure them with "
+                             f"large_n_planning.py's --{mode.replace('_', '-')} and --resume)")
         model = Path(r["checkpoint"]).name
-        lf, s = r["loop_free"], r.get("search")
+        lf, s = r[mode], r.get("search")
         out.append({"n": r["modules"], "method": "policy alone", "pairs": r["pairs"], "success": lf["success"],
                     "moves_over": lf["moves_over_bound"], "over": "bound", "seconds": lf["s_per_plan"], "model": model, "start": "line"})
         if s:
@@ -79,16 +89,21 @@ def _rows_peer(paths: list[Path]) -> list[dict]:
     return out
 
 
-def collect(learned: list[Path]) -> list[dict]:
+def collect(learned: list[Path], mode: str = "loop_free") -> list[dict]:
+    """Every source's rows; the ``learned`` files' policy alone in ``mode``."""
     rows = _rows_small(ASTAR)
     for path in LARGE_N:
         rows += _rows_large(path)
     for path in learned:
-        rows += [dict(r, trained=True) for r in _rows_large(path)]
+        rows += [dict(r, trained=True) for r in _rows_large(path, mode)]
     return rows + _rows_peer(PEER)
 
 
-def table(rows: list[dict]) -> str:
+def _mode_label(mode: str) -> str:
+    return mode.replace("_", "-")
+
+
+def table(rows: list[dict], mode: str = "loop_free") -> str:
     ns = sorted({r["n"] for r in rows})
 
     def cell(n, method, trained=False):
@@ -111,7 +126,7 @@ def table(rows: list[dict]) -> str:
     rule = "|---|---|---|---|"
     if trained:
         names = ", ".join(sorted({f"`{r['model']}`" for r in rows if r.get("trained")}))
-        head += f" policy alone, {names} | policy search, {names} |"
+        head += f" policy alone ({_mode_label(mode)}), {names} | policy search, {names} |"
         rule += "---|---|"
     head += " classical peer, random starts (peer / ours) |"
     rule += "---|"
@@ -124,12 +139,12 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def figure(rows: list[dict], out: Path) -> Path:
+def figure(rows: list[dict], out: Path, mode: str = "loop_free") -> Path:
     from msrs_torchrl.figures.style import plt, save_figure
 
-    fig, (ax_moves, ax_time) = plt.subplots(1, 2, figsize=(10, 4))
-    series = [("exact", "exact (A*)", "o-"), ("policy alone", "policy alone (loop-free)", "s-"),
-              ("policy search", "policy search", "^-"), ("classical peer", "classical peer (random starts)", "x--")]
+    fig, (ax_moves, ax_time) = plt.subplots(1, 2, figsize=(10, 4.8))
+    series = [("exact", "exact (A*)", "o-"), ("policy alone", "policy alone (loop-free), factorised10_paper.pt", "s-"),
+              ("policy search", "policy search, factorised10_paper.pt", "^-"), ("classical peer", "classical peer (random starts)", "x--")]
     for method, label, style in series:
         pts = sorted((r["n"], r["moves_over"], r["seconds"]) for r in rows
                      if r["method"] == method and not r.get("trained") and r["success"] > 0 and r["moves_over"])
@@ -141,7 +156,7 @@ def figure(rows: list[dict], out: Path) -> Path:
         ax_moves.plot([p[0] for p in ours], [p[1] for p in ours], "v:", label="policy search on the peer's pairs")
         ax_time.plot([p[0] for p in ours], [p[2] for p in ours], "v:", label="policy search on the peer's pairs")
     names = ", ".join(sorted({r["model"] for r in rows if r.get("trained")}))
-    for method, label, style in (("policy alone", f"policy alone, {names}", "s-."), ("policy search", f"policy search, {names}", "^-.")):
+    for method, label, style in (("policy alone", f"policy alone ({_mode_label(mode)}), {names}", "s-."), ("policy search", f"policy search, {names}", "^-.")):
         pts = sorted((r["n"], r["moves_over"], r["seconds"]) for r in rows if r["method"] == method and r.get("trained"))
         if pts:
             ax_moves.plot([p[0] for p in pts], [p[1] for p in pts], style, label=label)
@@ -151,28 +166,36 @@ def figure(rows: list[dict], out: Path) -> Path:
         ax.set_yscale("log")
         ax.set_xlabel("modules")
         ns = sorted({r["n"] for r in rows})
-        ax.set_xticks(ns, [str(n) for n in ns], minor=False)
+        # 9 and 11 sit too close to 10 on a log axis to label: ticked, not named
+        ax.set_xticks(ns, ["" if n in (9, 11) else str(n) for n in ns], minor=False)
         ax.minorticks_off()
+        ax.grid(alpha=0.3)
     ax_moves.set_ylabel("moves / lower bound (or optimum)")
     ax_moves.set_title("plan length")
     ax_time.set_ylabel("seconds per plan")
     ax_time.set_title("time per plan")
-    ax_time.legend(fontsize=7, loc="upper left")
-    fig.tight_layout()
+    handles, labels = ax_time.get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=3, frameon=False)  # below: it hid the lines
+    fig.tight_layout(rect=(0, 0.16, 1, 1))
     return save_figure(fig, out)
 
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--learned", type=Path, nargs="*", default=[], help="large_n_planning.py rows of a policy trained at those sizes")
+    p.add_argument("--policy-mode", default="loop_free", choices=POLICY_MODES,
+                   help="the --learned files' policy-alone mode in their column (default: loop_free)")
     p.add_argument("--figure", type=Path, default=ROOT / "docs" / "figures" / "scaling_summary.png")
     args = p.parse_args(argv)
     for path in args.learned:
         if not path.is_file():
             p.error(f"--learned: no file {path}")
-    rows = collect(args.learned)
-    print(table(rows))
-    print(f"figure: {figure(rows, args.figure)}")
+    try:
+        rows = collect(args.learned, args.policy_mode)
+    except (ValueError, KeyError, TypeError) as err:  # a file of another script, or a row without the mode
+        p.error(f"--learned: {err}")
+    print(table(rows, args.policy_mode))
+    print(f"figure: {figure(rows, args.figure, args.policy_mode)}")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""The lattice, the samplers, the environment and search at 20 and 50 modules (issue 24's
+"""The lattice, the samplers, the environment and search at 20, 50 and 150 modules (issue 24's
 sizes): the batched rules against the plain-Python model of ``test_lattice`` and against the
 reference implementation (``lattice/reference.py``), on random configurations of those sizes."""
 
@@ -15,7 +15,7 @@ from msrs_torchrl.envs import MSRSEnv
 from msrs_torchrl.lattice import reference
 
 torch.set_num_threads(1)
-SIZES = [20, 50]
+SIZES = [20, 50, 150]  # 150: past the 60 modules the cell keys once allowed (ESA's smallest SpOC-3 target has 148 cubes)
 
 
 def _configurations(n: int, seed: int, batch: int = 3) -> torch.Tensor:

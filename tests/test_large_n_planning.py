@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from msrs_torchrl.evaluation.rows import previous_row, write_rows
+
 ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINT = ROOT / "pretrained" / "factorised4_paper.pt"
 torch.set_num_threads(1)
@@ -34,12 +36,12 @@ def test_a_stopped_measurement_resumes_with_the_plans_it_made(lnp, tmp_path, mon
         assert 0 <= low <= first[mode]["success"] <= high <= 1 and high - low > 0.3  # 3 pairs: wide
         assert f"{100 * first[mode]['success']:.1f}% ({100 * low:.1f}-{100 * high:.1f})" in table
     out = tmp_path / "rows.json"
-    lnp._write_rows(out, [first])
+    write_rows(out, [first])
     settings = {key: first[key] for key in lnp.SAME_RUN}
-    previous = lnp._previous_row(out, 4, settings)
+    previous = previous_row(out, 4, settings)
     assert previous == json.loads(json.dumps(first))
-    assert lnp._previous_row(out, 4, {**settings, "seed": 6}) is None  # other pairs: start again
-    assert lnp._previous_row(out, 5, settings) is None
+    assert previous_row(out, 4, {**settings, "seed": 6}) is None  # other pairs: start again
+    assert previous_row(out, 5, settings) is None
 
     calls = []
     search = lnp.policy_search
@@ -71,11 +73,22 @@ def test_the_rule_modes_are_columns_of_their_rows_only(lnp):
     assert resumed["sampled"] == plain["sampled"] and "guarded" in resumed  # a resumed row gets the mode it lacked
 
 
+def test_the_figure_title_names_every_rows_start_and_checkpoint(lnp, tmp_path, monkeypatch):
+    row = lnp.measure(CHECKPOINT, 4, goals=2, search_goals=0, beam=2, start="line", seed=5)
+    other = {**row, "modules": 5, "start": "random", "checkpoint": "runs/other.pt"}  # as --from-json joins two files
+    titles = []
+    monkeypatch.setattr(lnp, "save_figure", lambda fig, out: titles.append(fig._suptitle.get_text()) or out)
+    lnp.figure([row, other], tmp_path / "f.png")
+    lnp.figure([row], tmp_path / "g.png")
+    assert titles == ["Learned planning from the line and random starts, factorised4_paper.pt, other.pt",
+                      "Learned planning from the line start, factorised4_paper.pt"]
+
+
 def test_a_damaged_out_file_is_not_resumed_from(lnp, tmp_path):
     out = tmp_path / "rows.json"
     out.write_text("[{\"modules\": 4, ")  # cut off mid-write by an older version
-    assert lnp._previous_row(out, 4, {key: None for key in lnp.SAME_RUN}) is None
-    assert lnp._previous_row(tmp_path / "missing.json", 4, {}) is None
+    assert previous_row(out, 4, {key: None for key in lnp.SAME_RUN}) is None
+    assert previous_row(tmp_path / "missing.json", 4, {}) is None
 
 
 def test_retry_deeper_searches_only_the_pairs_without_a_plan_and_marks_them(lnp, monkeypatch):

@@ -181,6 +181,10 @@ BAD = {
     "not a bool": (["start=line", "goal=growth", "modules=6", "exact_fallback=maybe"], "^error: exact_fallback: 'maybe' is not a bool"),
     "bad rollout mode": (["start=line", "goal=growth", "modules=6", "method=rollout", "rollout_mode=careful"],
                          r"^error: invalid config value rollout_mode='careful': must be one of \('greedy', 'loop_free', 'guarded', 'opening', 'guarded_sampled', 'opening_sampled'\)$"),
+    "tries of a ranked rollout": (["start=line", "goal=growth", "modules=6", "method=rollout", "rollout_mode=guarded", "rollout_tries=3"],
+                                  r"^error: rollout_tries=3 needs a sampled rollout_mode \(guarded_sampled or opening_sampled\): rollout_mode=guarded plays the same episode every try$"),
+    "no tries": (["start=line", "goal=growth", "modules=6", "method=rollout", "rollout_tries=0"],
+                 r"^error: invalid config value rollout_tries=0: must be null or an integer >= 1$"),
     "MLP of another size": (["start=line", ("goal", GOAL6), f"checkpoint={ROOT / 'pretrained' / 'mlp4_paper.pt'}"], "trained for 4 modules, but 6 modules were asked for"),
 }
 
@@ -218,10 +222,11 @@ def test_shapes_and_the_exact_method_in_process(tmp_path, monkeypatch, run_scrip
     assert plan["optimal"] and plan["model"] is None
 
 
-def test_the_rollout_method_plays_the_opening_sampled_mode_unless_told_otherwise(tmp_path, monkeypatch, run_script_in_process):
+def test_the_rollout_method_plays_four_opening_sampled_episodes_unless_told_otherwise(tmp_path, monkeypatch, run_script_in_process):
     monkeypatch.chdir(tmp_path)
     plans = {}
-    for extra, used in (((), "rollout (opening, sampled)"), (("rollout_mode=guarded_sampled",), "rollout (guarded, sampled)"),
+    for extra, used in (((), "rollout (opening, sampled, best of 4)"), (("rollout_mode=guarded_sampled",), "rollout (guarded, sampled, best of 4)"),
+                        (("rollout_tries=1",), "rollout (opening, sampled)"), (("rollout_tries=2",), "rollout (opening, sampled, best of 2)"),
                         (("rollout_mode=opening",), "rollout (opening)"),
                         (("rollout_mode=guarded",), "rollout (guarded)"), (("rollout_mode=loop_free",), "rollout")):
         result = run_script_in_process("plan", "start=line", "goal=growth", "modules=6", "seed=3", "method=rollout",
@@ -233,7 +238,7 @@ def test_the_rollout_method_plays_the_opening_sampled_mode_unless_told_otherwise
         plans[used] = plan["actions"]
     again = run_script_in_process("plan", "start=line", "goal=growth", "modules=6", "seed=3", "method=rollout",
                                   "threads=1", "out=p.json")
-    assert again.returncode == 0 and json.loads((tmp_path / "p.json").read_text())["actions"] == plans["rollout (opening, sampled)"]
+    assert again.returncode == 0 and json.loads((tmp_path / "p.json").read_text())["actions"] == plans["rollout (opening, sampled, best of 4)"]
 
 
 def test_fourteen_modules_from_the_line_with_the_defaults_in_process(tmp_path, monkeypatch, run_script_in_process):

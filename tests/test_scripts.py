@@ -86,6 +86,8 @@ def cases(tmp: Path) -> dict[str, tuple[list[str], str | None, int]]:
         "peers.py": (["--modules", "3", "--budget-min", "0.05", "--points", "1", "--goals", "2", "--out", str(tmp)],
                      None, 120),
         "results_table.py": ([f"{run}:{ev}"], "| modules |", 60),
+        "rollout_tries.py": (["--modules", "4", "--pairs", "2", "--tries", "2", "--checkpoint", "pretrained/factorised4_paper.pt",
+                              "--out", str(tmp / "rollout_tries.json")], "| modules | start | mode |", 60),
         "scaling.py": (["--modules", "4", "--goals", "1", "--time-limit", "5", "--out", str(tmp)], None, 60),
         "scaling_summary.py": (["--figure", str(tmp / "scaling_summary.png")], "| modules | exact (A*) |", 60),
         "search_beam.py": (["--checkpoint", "pretrained/mlp4_paper.pt", "--pairs", "2", "--widths", "1", "2",

@@ -104,6 +104,17 @@ def test_batched_search_gives_the_one_pair_plans():
     assert None in policy_search_batch(policy_of(Stubborn, 5), starts, goals, beam_width=1, max_depth=2)
 
 
+def test_batched_search_breaks_ties_as_the_one_pair_search_with_many_pairs_in_a_chunk():
+    """A uniform policy ties every move; with 12 pairs in a chunk the ties of pair k were once
+    ordered by its state hash plus k times a constant, wrapping around int64, and 17 of these
+    96 plans differed from the one-pair search's."""
+    policy = policy_of(Uniform, 5)
+    for seed in range(12, 20):
+        starts, goals = pairs(5, 12, seed=seed)
+        batched = policy_search_batch(policy, starts, goals, beam_width=8, max_depth=12, chunk=12)
+        assert batched == _one_at_a_time(policy, starts, goals, beam_width=8, max_depth=12)
+
+
 def test_batched_search_with_a_trained_policy_plans_validly_and_as_one_pair_does():
     from msrs_torchrl.checkpoint import load_policy
     from msrs_torchrl.pretrained import pretrained_path
@@ -283,8 +294,38 @@ def test_a_sampled_rollout_checks_its_options():
     with pytest.raises(ValueError, match="seed must be an int, got 'x'"):
         policy_rollout(policy, start, goal, max_steps=30, sampled=True, seed="x")
     with pytest.raises(PathNotFoundError, match="the loop-free sampled \\(guarded\\) policy did not reach the goal within 3 "
-                       "moves; try another seed or method='search'"):
+                       "moves; try another seed, more tries or method='search'"):
         policy_rollout(policy, start, goal, max_steps=3, guarded=True, sampled=True)
+    for tries in (0, True, 1.5):
+        with pytest.raises(ValueError, match=f"tries must be an int >= 1, got {tries!r}"):
+            policy_rollout(policy, start, goal, max_steps=30, sampled=True, tries=tries)
+    with pytest.raises(ValueError, match="tries=3 needs sampled=True"):
+        policy_rollout(policy, start, goal, max_steps=30, guarded=True, tries=3)
+    with pytest.raises(PathNotFoundError, match="none of the 4 loop-free sampled \\(opening\\) episodes reached the goal within 3 moves"):
+        policy_rollout(policy, start, goal, max_steps=3, opening=True, sampled=True, tries=4)
+
+
+def test_a_rollout_of_several_tries_returns_a_valid_plan_and_solves_more():
+    policy = policy_of(Uniform, 4)
+    starts, goals = pairs(4, 12, seed=8)
+
+    def solved(tries, seed=0):
+        plans = []
+        for start, goal in zip(starts, goals):
+            try:
+                plans.append(policy_rollout(policy, start, goal, max_steps=20, guarded=True, sampled=True, seed=seed, tries=tries))
+            except PathNotFoundError:
+                plans.append(None)
+        return plans
+
+    one, six = solved(1), solved(6)
+    assert solved(6) == six and solved(6, seed=1) != six  # seeded
+    for (start, goal), actions in zip(zip(starts, goals), six):
+        if actions is not None:
+            states = replay_states(start, actions)  # every move valid
+            assert lattice.matches_goal(states[-1], goal) and len(actions) <= 20
+    found = [sum(p is not None for p in plans) for plans in (one, six)]
+    assert found[0] < found[1]  # a uniform policy: more draws, more plans (measured: 0 and 6 of 12)
 
 
 def test_search_mode_of_run_episodes_plays_the_plans_in_the_env():

@@ -6,6 +6,7 @@
 * :mod:`.statistics` -- confidence intervals and per-mode summaries;
 * :mod:`.protocol` -- :func:`evaluate_policy`, the paper's test protocol next to the exact planner;
 * :mod:`.report` -- :func:`format_table`, the terminal table;
+* :mod:`.rows` -- :func:`measure_rows`, :func:`previous_row`, :func:`write_rows`: resumable row files of long measurements;
 * :mod:`.run` -- :func:`evaluate`, what ``evaluate.py`` runs (JSON and figures);
 * :mod:`.sweep` -- :func:`summarise_sweep`, a multirun's runs evaluated and grouped in one table.
 """
@@ -24,6 +25,7 @@ from msrs_torchrl.evaluation.rollout import (
     replay_valid_batch,
     run_episodes,
 )
+from msrs_torchrl.evaluation.rows import measure_rows, previous_row, write_rows
 from msrs_torchrl.evaluation.statistics import t_interval, wilson_interval
 
 __all__ = [
@@ -36,6 +38,9 @@ __all__ = [
     "load_pairs_file",
     "walked_back_pairs",
     "evaluate_policy",
+    "measure_rows",
+    "previous_row",
+    "write_rows",
     "OptimalLengths",
     "EVALUATION_FORMAT",
     "format_table",

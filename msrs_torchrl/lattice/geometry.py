@@ -22,10 +22,11 @@ MOVES_PER_MODULE = 48
 
 # Cell keys pack a coordinate triple into one int64; coordinates must lie in
 # [-KEY_OFFSET, KEY_OFFSET). Positions in module 0's frame are within n - 1 of the
-# origin and the swept volumes reach 2 further, so this holds for n <= 60.
-KEY_BASE = 128
-KEY_OFFSET = 64
-MAX_MODULES = 60
+# origin and the swept volumes reach 2 further, so this holds for n <= 500 (the keys stay
+# under 2^30; the configuration hash multiplies them, wrapping, as any int64).
+KEY_BASE = 1024
+KEY_OFFSET = 512
+MAX_MODULES = 500
 
 
 def _build_move_tables():

@@ -33,7 +33,7 @@ COORDINATE_SCALE = 4.0
 #: Cells are packed into one integer key (coordinates offset by half the range, base KEY_BASE)
 #: so that "is this cell occupied" is one comparison instead of three; cells of a connected
 #: configuration of n < KEY_BASE / 2 modules, and their neighbours, stay within the range.
-KEY_BASE = 256
+KEY_BASE = 1024
 
 
 @functools.lru_cache(maxsize=4)

@@ -231,6 +231,10 @@ def _policy_for(checkpoint, n: int):
 
 #: ``max_moves: null`` searches this deep at least; more where plans are longer (``default_max_steps``).
 MIN_DEFAULT_MOVES = 64
+#: ``plan.py``'s drawn episodes per sampled rollout when ``rollout_tries`` is null: at 50
+#: modules the best of 4 solved 99 of 100 line pairs at 1.12 x the lower bound, one episode 91
+#: at 1.21 x, for about twice one episode's time (``experiments/rollout_tries.py``, docs/large-n.md).
+DEFAULT_ROLLOUT_TRIES = 4
 
 
 def default_max_moves(n: int) -> int:
@@ -256,9 +260,14 @@ def _options(cfg: dict, n: int) -> dict:
     if method == "search":
         return {"beam_width": int(cfg["beam_width"]), "max_depth": depth}
     if method == "rollout":
-        mode = cfg.get("rollout_mode", "opening_sampled")
+        mode, tries = cfg.get("rollout_mode", "opening_sampled"), cfg.get("rollout_tries")
+        tries = (DEFAULT_ROLLOUT_TRIES if mode.endswith("_sampled") else 1) if tries is None else int(tries)
+        if tries > 1 and not mode.endswith("_sampled"):
+            raise ValueError(f"rollout_tries={tries} needs a sampled rollout_mode (guarded_sampled or opening_sampled): "
+                             f"rollout_mode={mode} plays the same episode every try")
         return {"max_steps": depth, "loop_free": mode != "greedy", "guarded": mode.startswith("guarded"),
-                "opening": mode.startswith("opening"), "sampled": mode.endswith("_sampled"), "seed": int(cfg.get("seed", 0))}
+                "opening": mode.startswith("opening"), "sampled": mode.endswith("_sampled"), "seed": int(cfg.get("seed", 0)),
+                "tries": tries}
     widths = cfg.get("beam_widths")
     widths = default_beam_widths(n) if widths is None else tuple(int(w) for w in widths)
     return {"beam_widths": widths, "max_depth": depth, "exact": bool(cfg["exact_fallback"]),

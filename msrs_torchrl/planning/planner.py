@@ -146,7 +146,9 @@ def plan_with_details(start, goal, method: str = "auto", policy=None, protocol: 
     else:
         actions = policy_rollout(policy, start, goal, **{"max_steps": 64, **options})
         rule = "opening" if options.get("opening") else "guarded" if options.get("guarded") else None
-        rule = ", ".join(r for r in (rule, "sampled" if options.get("sampled") else None) if r)
+        tries = options.get("tries", 1)
+        rule = ", ".join(r for r in (rule, "sampled" if options.get("sampled") else None,
+                                     f"best of {tries}" if tries > 1 else None) if r)
         used = f"rollout ({rule})" if rule else "rollout" if options.get("loop_free", True) else "rollout (greedy)"
     seconds = time.perf_counter() - began
     if certificate is None:  # a learned plan: its length against the lower bound on the optimum
@@ -171,7 +173,8 @@ def plan(start, goal, method: str = "auto", policy=None, protocol: str | None = 
     * ``"search"``: :func:`policy_search` with ``policy`` (options: ``beam_width=64``,
       ``max_depth=64``);
     * ``"rollout"``: :func:`policy_rollout` with ``policy`` (options: ``max_steps=64``,
-      ``loop_free=True``, ``guarded=False``, ``opening=False``, ``sampled=False``, ``seed=0``).
+      ``loop_free=True``, ``guarded=False``, ``opening=False``, ``sampled=False``, ``seed=0``,
+      ``tries=1``: with ``sampled``, the first of that many drawn episodes to arrive).
 
     Without a ``policy`` the policy methods use the shipped model that
     :mod:`msrs_torchrl.pretrained` names for n modules under ``protocol`` (``"paper"`` or

@@ -100,15 +100,16 @@ def _revisits(successors: torch.Tensor, visited: torch.Tensor) -> torch.Tensor:
 
 @torch.no_grad()
 def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True, guarded: bool = False,
-                   opening: bool = False, sampled: bool = False, seed: int = 0) -> list[int]:
+                   opening: bool = False, sampled: bool = False, seed: int = 0, tries: int = 1) -> list[int]:
     """The actions of one greedy (``loop_free``: loop-free greedy; ``guarded``: loop-free greedy
     that walls in no empty goal cell where a candidate does not; ``opening``: guarded, and
     first moving a wall away from a walled-in goal cell where a candidate does;
     :func:`loop_free_actions`) episode of ``policy`` from ``start (n, 3)`` to ``goal``;
     ``sampled``: the loop-free candidates ranked by a draw from the policy
-    (:func:`drawn_ranking`, seeded by ``seed``) instead of by probability. Raises
-    :class:`~msrs_torchrl.planning.PathNotFoundError` if the goal is not reached within
-    ``max_steps`` moves."""
+    (:func:`drawn_ranking`, seeded by ``seed``) instead of by probability, and ``tries`` such
+    episodes played at once (one batch), of which the first to reach the goal is returned (the
+    shortest: they move in step). Raises :class:`~msrs_torchrl.planning.PathNotFoundError` if
+    none reaches the goal within ``max_steps`` moves."""
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
         raise ValueError(f"max_steps must be an int >= 1, got {max_steps!r}")
     guarded = guarded or opening
@@ -116,31 +117,40 @@ def policy_rollout(policy, start, goal, max_steps: int, loop_free: bool = True, 
         raise ValueError("guarded=True, opening=True and sampled=True need loop_free=True (they pick among loop-free candidates)")
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ValueError(f"seed must be an int, got {seed!r}")
+    if isinstance(tries, bool) or not isinstance(tries, int) or tries < 1:
+        raise ValueError(f"tries must be an int >= 1, got {tries!r}")
+    if tries > 1 and not sampled:
+        raise ValueError(f"tries={tries} needs sampled=True (episodes that rank by probability are all the same)")
     generator = torch.Generator().manual_seed(seed) if sampled else None
     current = _check_single(start, None, "start", origin=True)[None]
     goal = _check_single(goal, current.shape[1], "goal", origin=False)
     check_policy_modules(policy, current.shape[1])
+    current = current.expand(tries, -1, -1).contiguous()  # (tries, n, 3): the episodes, in one batch
+    goals = goal[None].expand_as(current)
     visited = configuration_hash(current)[:, None]
-    plan: list[int] = []
-    for _ in range(max_steps):
-        if bool(lattice.matches_goal(current, goal[None])):
-            return plan
+    steps: list[torch.Tensor] = []  # each step's (tries,) actions
+    for _ in range(max_steps + 1):
+        reached = lattice.matches_goal(current, goals)
+        if bool(reached.any()):
+            first = int(reached.long().argmax())
+            return [int(actions[first]) for actions in steps]
+        if len(steps) == max_steps:
+            break
         mask = lattice.valid_action_mask(current)
         log_probs = policy_log_probs(policy, current, goal, mask)
         if sampled:
             log_probs = drawn_ranking(log_probs, generator)
         if loop_free:
-            action = loop_free_actions(log_probs, mask, current, visited, goals=goal[None] if guarded else None,
+            action = loop_free_actions(log_probs, mask, current, visited, goals=goals if guarded else None,
                                        opening=opening)
         else:
             action = log_probs.masked_fill(~mask, -torch.inf).argmax(-1)
         current = lattice.apply_actions(current, action)
         visited = torch.cat([visited, configuration_hash(current)[:, None]], dim=1)
-        plan.append(int(action))
-    if bool(lattice.matches_goal(current, goal[None])):
-        return plan
+        steps.append(action)
     kind = ("loop-free sampled" if sampled else "loop-free greedy") if loop_free else "greedy"
     if guarded:
         kind += " (opening)" if opening else " (guarded)"
-    retry = "another seed or method='search'" if sampled else "method='search'"
-    raise PathNotFoundError(f"the {kind} policy did not reach the goal within {max_steps} moves; try {retry}")
+    retry = "another seed, more tries or method='search'" if sampled else "method='search'"
+    episodes = f"none of the {tries} {kind} episodes reached" if tries > 1 else f"the {kind} policy did not reach"
+    raise PathNotFoundError(f"{episodes} the goal within {max_steps} moves; try {retry}")

@@ -132,11 +132,14 @@ def _search_chunk(policy, starts: torch.Tensor, goals: torch.Tensor, beam_width:
             alive = ~torch.isin(candidate_owner, solved)
         else:
             alive = torch.ones_like(candidate_owner, dtype=torch.bool)
-        keys = configuration_hash(successors, labelled=False) + candidate_owner * mix
+        hashes = configuration_hash(successors, labelled=False)
+        keys = hashes + candidate_owner * mix
         new = (alive & ~torch.isin(keys, seen)).nonzero().squeeze(-1)
         if new.numel() == 0:
             break
-        keep = new[_best_per_owned_state(candidate_owner[new], keys[new], candidate_scores[new], beam_width)]
+        # Ties broken by the state's own hash, not by its key: the owner's term, wrapping around,
+        # would order one pair's ties differently with other pairs beside it than alone.
+        keep = new[_best_per_owned_state(candidate_owner[new], hashes[new], candidate_scores[new], beam_width)]
         seen = torch.cat([seen, keys[keep]])
         parents.append(parent[keep])
         moves.append(action[keep])
