@@ -285,6 +285,7 @@ def main() -> None:
             load_policy(args.checkpoint, num_modules=n)
         except ValueError as error:
             parser.exit(2, f"large_n_planning.py: error: {error}\n")
+
     def settings(n):  # what a resumed row must share with this run (SAME_RUN)
         return {"start": args.start, "pairs": args.goals, "max_steps": default_max_steps(n),
                 "checkpoint": str(args.checkpoint), "seed": args.seed, "search_beam": args.beam}

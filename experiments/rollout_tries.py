@@ -161,6 +161,7 @@ def main() -> None:
             load_policy(args.checkpoint, num_modules=n)
         except ValueError as error:
             parser.exit(2, f"rollout_tries.py: error: {error}\n")
+
     def settings(n):  # what a resumed row must share with this run
         return {"start": args.start, "pairs": args.pairs, "max_steps": default_max_steps(n),
                 "checkpoint": str(args.checkpoint), "seed": args.seed, "mode": args.mode}

@@ -261,12 +261,13 @@ def _options(cfg: dict, n: int) -> dict:
         return {"beam_width": int(cfg["beam_width"]), "max_depth": depth}
     if method == "rollout":
         mode, tries = cfg.get("rollout_mode", "opening_sampled"), cfg.get("rollout_tries")
-        tries = (DEFAULT_ROLLOUT_TRIES if mode.endswith("_sampled") else 1) if tries is None else int(tries)
-        if tries > 1 and not mode.endswith("_sampled"):
+        sampled = mode.endswith("_sampled")
+        tries = (DEFAULT_ROLLOUT_TRIES if sampled else 1) if tries is None else int(tries)
+        if tries > 1 and not sampled:
             raise ValueError(f"rollout_tries={tries} needs a sampled rollout_mode (guarded_sampled or opening_sampled): "
                              f"rollout_mode={mode} plays the same episode every try")
         return {"max_steps": depth, "loop_free": mode != "greedy", "guarded": mode.startswith("guarded"),
-                "opening": mode.startswith("opening"), "sampled": mode.endswith("_sampled"), "seed": int(cfg.get("seed", 0)),
+                "opening": mode.startswith("opening"), "sampled": sampled, "seed": int(cfg.get("seed", 0)),
                 "tries": tries}
     widths = cfg.get("beam_widths")
     widths = default_beam_widths(n) if widths is None else tuple(int(w) for w in widths)
