@@ -17,9 +17,10 @@ checkpoint: null          # a policy file (policy.pt, checkpoints/last.pt) inste
 seed: 0                   # seeds the random shapes (growth, uniform, random) and the sampled rollout modes' draws
 beam_widths: null         # method=auto: the beams tried in turn before the exact planner; null: [512, 4096] to 13 modules, [64, 256] above
 beam_width: 512           # method=search: the beam
-max_moves: null           # the longest plan searched for (auto and search: the search depth; rollout: its steps; exact: its depth); null: 64, or the training horizon where longer (80 at 14 modules, 160 at 20)
+max_moves: null           # the longest plan searched for (auto and search: the search depth; rollout: its steps; exact: its depth); null: 64, or the training horizon where longer (80 at 14 modules, 160 at 20), and twice that for rollout (then shortened: shortcut)
 rollout_mode: opening_sampled  # method=rollout: how the policy picks each move: greedy, loop_free, guarded (walls in no empty goal cell), opening (guarded, and moves a wall away from a walled-in one first), guarded_sampled or opening_sampled (those two with each move drawn from the policy, seeded by seed); docs/evaluation.md
 rollout_tries: null       # method=rollout, a sampled rollout_mode: episodes drawn at once (one batch), the first to reach the goal the plan (the shortest); null: 4 (1 for the ranked modes); experiments/rollout_tries.py measures what tries buy
+shortcut: true            # the plan shortened through its own configurations (a move that joins two it passes through cuts out what lies between; planning.shortcut_plan), never longer; "used" says by how much; false: the plan as the method made it
 weight: 1.1               # method=bounded (and auto's fallback): the certified bound, length <= weight x optimum
 exact_fallback: true      # method=auto: certified search (bounded, then A*, 120 s each) as the last resort (false: fail instead)
 out: plan.json            # the plan: "actions" (global action indices) and "states" (the start, then the configuration after each move); null: none

@@ -10,8 +10,12 @@ plays every pair ``--tries`` times in a sampled ``--mode`` (default ``opening_sa
 ``plan.py method=rollout``'s), each try one batched ``run_episodes`` call with its own draw
 seed: ``--seed`` + try, so try 0 plays ``large_n_planning.py``'s episodes of the same mode. Best
 of k (k = 1, 2, 4, ... ``--tries``): a pair is solved if one of its first k tries is, with the
-shortest of those plans; seconds per plan add up the k tries (``policy_rollout(..., tries=k)``
+shortest of those plans (and its length after ``shortcut_plan``, ``plan.py``'s default: the
+plan shortened through its own configurations); seconds per plan add up the k tries (``policy_rollout(..., tries=k)``
 plays its k episodes in one batch and stops at the first to arrive, so it takes less).
+
+``--horizon 2`` plays each episode twice the size's horizon and counts the pairs whose plan,
+as played and after the shortcut, still fits in the size's horizon.
 
 ``--out`` is written after every try; ``--resume`` goes on from it (the tries already played
 are kept). Prints a Markdown table and draws (``--figure``, default beside ``--out``) success
@@ -33,18 +37,24 @@ from msrs_torchrl.envs import default_max_steps
 from msrs_torchrl.evaluation import draw_pairs, measure_rows, run_episodes, wilson_interval
 from msrs_torchrl.evaluation.modes import MODES
 from msrs_torchrl.figures.style import plt, save_figure
-from msrs_torchrl.planning import moves_lower_bound
+from msrs_torchrl.planning import moves_lower_bound, shortcut_plan
 
 #: The modes whose episodes differ from try to try (the others rank by probability: one try says all).
 SAMPLED_MODES = tuple(m for m in MODES if m == "sampled" or m.endswith("_sampled"))
 
 
 def play_try(policy, starts, goals, max_steps: int, mode: str, seed: int) -> dict:
-    """One episode per pair, drawn with ``seed``: per pair solved (0/1) and moves (None if not)."""
+    """One episode per pair, drawn with ``seed``: per pair solved (0/1), moves and the moves of
+    its plan shortened through its own configurations (``shortcut_plan``; None if not solved),
+    the seconds of the episodes and of the shortcuts."""
     began = time.perf_counter()
     result = run_episodes(policy, starts, goals, max_steps, mode=mode, seed=seed)
+    played = time.perf_counter() - began
     moves = [int(m) if ok else None for m, ok in zip(result.moves.tolist(), result.success.tolist(), strict=True)]
-    return {"seed": seed, "solved": result.success.int().tolist(), "moves": moves, "s": time.perf_counter() - began}
+    short = [None if m is None else len(shortcut_plan(start, result.actions[i, :m].tolist(), goal))
+             for i, (m, start, goal) in enumerate(zip(moves, starts, goals, strict=True))]
+    return {"seed": seed, "solved": result.success.int().tolist(), "moves": moves, "s": played,
+            "shortcut_moves": short, "shortcut_s": time.perf_counter() - began - played}
 
 
 def best_of(row: dict, k: int) -> dict:
@@ -55,9 +65,25 @@ def best_of(row: dict, k: int) -> dict:
     best = [min((t["moves"][i] for t in tries if t["moves"][i] is not None), default=None) for i in range(pairs)]
     solved = [b is not None for b in best]
     ratios = [b / bound for b, bound in zip(best, row["bounds"], strict=True) if b is not None]
-    return {"k": k, "success": sum(solved) / pairs, "success_ci95": list(wilson_interval(sum(solved), pairs)),
-            "moves_over_bound": sum(ratios) / len(ratios) if ratios else None,
-            "s_per_plan": sum(t["s"] for t in tries) / pairs, "solved": [int(s) for s in solved]}
+    out = {"k": k, "success": sum(solved) / pairs, "success_ci95": list(wilson_interval(sum(solved), pairs)),
+           "moves_over_bound": sum(ratios) / len(ratios) if ratios else None,
+           "s_per_plan": sum(t["s"] for t in tries) / pairs, "solved": [int(s) for s in solved],
+           "shortcut_over_bound": None}
+    if ratios and all("shortcut_moves" in t for t in tries):  # rows written before shortcuts have none
+        # The shortest try's shortcut (of equally long ones, the first): what plan.py shortens.
+        short = [min((t["moves"][i], j, t["shortcut_moves"][i]) for j, t in enumerate(tries) if t["moves"][i] is not None)[2]
+                 for i in range(pairs) if solved[i]]
+        bounds = [bound for bound, ok in zip(row["bounds"], solved, strict=True) if ok]
+        out["shortcut_over_bound"] = sum(m / bound for m, bound in zip(short, bounds, strict=True)) / len(short)
+        out["shortcut_s_per_plan"] = sum(t["shortcut_s"] for t in tries) / pairs
+        # Episodes played past the size's horizon (--horizon > 1): the pairs whose plan fits in it.
+        within = default_max_steps(row["modules"]) if "modules" in row else None
+        if within is not None and row.get("max_steps", within) > within:
+            best_short = [min(((t["moves"][i], j, t["shortcut_moves"][i]) for j, t in enumerate(tries) if t["moves"][i] is not None),
+                              default=(None, None, None))[2] for i in range(pairs)]
+            out["within_horizon"] = sum(b is not None and b <= within for b in best) / pairs
+            out["shortcut_within_horizon"] = sum(b is not None and b <= within for b in best_short) / pairs
+    return out
 
 
 def ks(tries: int) -> list[int]:
@@ -69,11 +95,12 @@ def ks(tries: int) -> list[int]:
 
 
 def measure(policy_file: Path, n: int, pairs: int, tries: int, mode: str, start: str, seed: int,
-            previous: dict | None = None, on_row=None) -> dict:
-    """One row: ``tries`` tries of every pair (after ``previous``'s, a stopped run's), its best-of
-    summaries; ``on_row(row)`` after every try."""
+            previous: dict | None = None, on_row=None, horizon: float = 1.0) -> dict:
+    """One row: ``tries`` tries of every pair (after ``previous``'s, a stopped run's), each at
+    ``horizon`` x ``default_max_steps(n)`` steps, its best-of summaries; ``on_row(row)`` after
+    every try."""
     policy = load_policy(policy_file, num_modules=n)
-    max_steps = default_max_steps(n)
+    max_steps = round(horizon * default_max_steps(n))
     starts, goals = draw_pairs(n, pairs, torch.Generator().manual_seed(seed + n), start=start)
     row = {"modules": n, "start": start, "pairs": pairs, "max_steps": max_steps, "checkpoint": str(policy_file),
            "seed": seed, "mode": mode, "bounds": moves_lower_bound(starts, goals).tolist(),
@@ -89,14 +116,17 @@ def measure(policy_file: Path, n: int, pairs: int, tries: int, mode: str, start:
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| modules | start | mode | pairs | best of k | success (95% interval) | moves / bound | s per plan (k tries) |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| modules | start | mode | pairs | best of k | success (95% interval) | moves / bound | shortcut: moves / bound "
+             "| s per plan (k tries) |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         for b in r["best_of"]:
             low, high = b["success_ci95"]
-            ratio = "–" if b["moves_over_bound"] is None else f"{b['moves_over_bound']:.3f}"
-            lines.append(f"| {r['modules']} | {r['start']} | {r['mode']} | {r['pairs']} | {b['k']} "
-                         f"| {100 * b['success']:.1f}% ({100 * low:.1f}-{100 * high:.1f}) | {ratio} | {b['s_per_plan']:.3g} |")
+            ratio, short = ("–" if b.get(key) is None else f"{b[key]:.3f}" for key in ("moves_over_bound", "shortcut_over_bound"))
+            steps = f"{r['pairs']}" if "within_horizon" not in b else (
+                f"{r['pairs']} ({r['max_steps']} steps; plans within {default_max_steps(r['modules'])}: "
+                f"{100 * b['within_horizon']:.1f}%, shortcut {100 * b['shortcut_within_horizon']:.1f}%)")
+            lines.append(f"| {r['modules']} | {r['start']} | {r['mode']} | {steps} | {b['k']} "
+                         f"| {100 * b['success']:.1f}% ({100 * low:.1f}-{100 * high:.1f}) | {ratio} | {short} | {b['s_per_plan']:.3g} |")
     return "\n".join(lines)
 
 
@@ -110,9 +140,11 @@ def figure(rows: list[dict], out: Path) -> Path:
                       yerr=[[100 * (b["success"] - b["success_ci95"][0]) for b in r["best_of"]],
                             [100 * (b["success_ci95"][1] - b["success"]) for b in r["best_of"]]],
                       fmt="o-", capsize=3, label=label)
-        right.plot(k, [b["moves_over_bound"] for b in r["best_of"]], "o-", label=label)
+        line, = right.plot(k, [b["moves_over_bound"] for b in r["best_of"]], "o-", label=label)
+        if all(b.get("shortcut_over_bound") is not None for b in r["best_of"]):  # dashed: after shortcut_plan
+            right.plot(k, [b["shortcut_over_bound"] for b in r["best_of"]], "x--", color=line.get_color())
     left.set(xlabel="tries (best of k)", ylabel="pairs solved (%), 95% interval", xscale="log")
-    right.set(xlabel="tries (best of k)", ylabel="moves / lower bound (shortest solved try)", xscale="log")
+    right.set(xlabel="tries (best of k)", ylabel="moves / lower bound (shortest solved try;\ndashed: shortcut)", xscale="log")
     ticks = sorted({b["k"] for r in rows for b in r["best_of"]})
     for ax in (left, right):
         ax.set_xticks(ticks, [str(k) for k in ticks])
@@ -135,6 +167,9 @@ def main() -> None:
     parser.add_argument("--start", choices=("line", "random"), default="line")
     parser.add_argument("--checkpoint", type=existing_file, default=Path("pretrained/factorised50_mixed.pt"))
     parser.add_argument("--seed", type=int, default=2024, help="the pairs (seed + n) and try t's draws (seed + t)")
+    parser.add_argument("--horizon", type=float, default=1.0,
+                        help="each episode's steps as a multiple of default_max_steps(n); above 1, the table also counts the "
+                             "pairs whose plan, and whose shortcut plan, fits in default_max_steps(n)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=None, help="the rows as JSON, written after every try")
     parser.add_argument("--resume", action="store_true", help="keep the tries of --out's rows made with the same settings")
@@ -153,8 +188,8 @@ def main() -> None:
         print(table(rows))
         print(f"wrote {figure(rows, args.figure or args.from_json[0].with_suffix('.png'))}")
         return
-    if args.tries < 1 or args.pairs < 1:
-        parser.error(f"--tries and --pairs must be >= 1, got {args.tries} and {args.pairs}")
+    if args.tries < 1 or args.pairs < 1 or not args.horizon > 0:
+        parser.error(f"--tries and --pairs must be >= 1 and --horizon > 0, got {args.tries}, {args.pairs} and {args.horizon}")
     torch.set_num_threads(args.threads)
     for n in args.modules:  # before any measurement: a policy of another size is one line, not a traceback
         try:
@@ -163,11 +198,12 @@ def main() -> None:
             parser.exit(2, f"rollout_tries.py: error: {error}\n")
 
     def settings(n):  # what a resumed row must share with this run
-        return {"start": args.start, "pairs": args.pairs, "max_steps": default_max_steps(n),
+        return {"start": args.start, "pairs": args.pairs, "max_steps": round(args.horizon * default_max_steps(n)),
                 "checkpoint": str(args.checkpoint), "seed": args.seed, "mode": args.mode}
 
     rows = measure_rows(args.modules, settings, lambda n, previous, on_row: measure(
-        args.checkpoint, n, args.pairs, args.tries, args.mode, args.start, args.seed, previous=previous, on_row=on_row),
+        args.checkpoint, n, args.pairs, args.tries, args.mode, args.start, args.seed, previous=previous, on_row=on_row,
+        horizon=args.horizon),
         out=args.out, resume=args.resume)
     print(table(rows))
     target = args.figure or (args.out.with_suffix(".png") if args.out else None)

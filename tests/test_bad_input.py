@@ -53,6 +53,7 @@ CASES = [
     ("plan.py start=line goal=growth modules=6 beam_width=wide", "error: beam_width: 'wide' is not an int"),
     ("plan.py start=line goal=growth modules=6 method=rollout rollout_mode=careful", "error: invalid config value rollout_mode='careful'"),
     ("plan.py start=line goal=growth modules=6 method=rollout rollout_mode=guarded rollout_tries=3", "error: rollout_tries=3 needs a sampled rollout_mode"),
+    ("plan.py start=line goal=growth modules=6 shortcut=maybe", "error: shortcut: 'maybe' is not a bool"),
     ("experiments/results_table.py RUN", "error: RUN: give RUN_DIR:EVAL_DIR"),
     ("experiments/results_table.py /nonexistent:/nonexistent", "error: /nonexistent:/nonexistent: /nonexistent has no results.json"),
     ("benchmarks/epoch_times.py /nonexistent", "error: /nonexistent: no results.json"),

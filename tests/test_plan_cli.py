@@ -111,7 +111,7 @@ def run_plan_script(*args: str, cwd: Path) -> subprocess.CompletedProcess:
 
 SUMMARY = re.compile(
     r"^(?P<n>\d+) modules: (?P<moves>\d+) moves \((optimum \d+|lower bound \d+(: optimal)?)\), "
-    r"method (?P<method>\w+)(: [^,]+)?, \d+\.\d\d s; wrote (?P<written>.+)$"
+    r"method (?P<method>\w+)(: [^,]+)?, \d+\.\d\d s(, \d+ moves? cut by the shortcut)?; wrote (?P<written>.+)$"
 )
 
 
@@ -234,6 +234,7 @@ def test_the_rollout_method_plays_four_opening_sampled_episodes_unless_told_othe
         assert result.returncode == 0, result.stderr
         plan = json.loads((tmp_path / "p.json").read_text())
         assert plan["used"] == used, plan["used"]
+        assert isinstance(plan["shortcut_cut"], int)  # plan.py shortens learned plans by default
         check_plan(plan, lattice.line_configuration(6).tolist(), plan["goal"])
         plans[used] = plan["actions"]
     again = run_script_in_process("plan", "start=line", "goal=growth", "modules=6", "seed=3", "method=rollout",
@@ -344,3 +345,31 @@ def test_viewer_runs_in_headless_chromium(tmp_path):
     shaded = [p for p in colours if p[2] > p[0] + 60 and p[2] > 100]  # the blue modules' shades
     assert len(shaded) >= 3, "no shaded cubes in the screenshot"
 
+
+
+def test_plan_py_shortens_a_wandering_rollout_and_shortcut_false_keeps_the_episode(tmp_path, monkeypatch, run_script_in_process):
+    """A drawn rollout of the 4-module policy on a 10-module pair wanders; the shortcut cuts
+    moves out of it, the plan and the printed line say how many, and the shorter plan is valid
+    move by move."""
+    monkeypatch.chdir(tmp_path)
+    args = ("start=line", "goal=growth", "modules=10", "seed=5", "method=rollout", "rollout_mode=opening_sampled",
+            "rollout_tries=1", "max_moves=400", "checkpoint=" + str(ROOT / "pretrained/factorised4_paper.pt"), "threads=1")
+    kept_run = run_script_in_process("plan", *args, "shortcut=false", "out=kept.json")
+    short_run = run_script_in_process("plan", *args, "out=short.json")
+    assert kept_run.returncode == 0 and short_run.returncode == 0, kept_run.stderr + short_run.stderr
+    kept, short = (json.loads((tmp_path / f).read_text()) for f in ("kept.json", "short.json"))
+    cut = kept["moves"] - short["moves"]
+    assert kept["shortcut_cut"] is None and short["used"] == kept["used"]
+    assert cut > 0 and short["shortcut_cut"] == cut
+    assert "cut by the shortcut" not in kept_run.stdout
+    assert short_run.stdout.strip().endswith(f" s, {cut} moves cut by the shortcut; wrote short.json"), short_run.stdout
+    check_plan(short, lattice.line_configuration(10).tolist(), short["goal"])
+
+
+def test_rollout_plays_twice_the_horizon_unless_max_moves_says_otherwise():
+    from msrs_torchrl.planning.command import ROLLOUT_HORIZONS, _options, default_max_moves
+
+    cfg = {"method": "rollout", "max_moves": None, "rollout_mode": "opening_sampled", "rollout_tries": None, "seed": 0}
+    assert _options(cfg, 50)["max_steps"] == ROLLOUT_HORIZONS * default_max_moves(50) == 2000
+    assert _options({**cfg, "max_moves": 300}, 50)["max_steps"] == 300
+    assert _options({**cfg, "method": "search", "beam_width": 64}, 50)["max_depth"] == default_max_moves(50)

@@ -8,6 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from msrs_torchrl.envs import default_max_steps
+
 ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINT = ROOT / "pretrained" / "factorised4_paper.pt"
 torch.set_num_threads(1)
@@ -29,6 +31,35 @@ def test_best_of_k_takes_any_solved_try_and_its_shortest_plan(tries):
     assert two["moves_over_bound"] == pytest.approx((2 / 2 + 3 / 2) / 2)  # the shorter of pair 0's plans
     assert two["s_per_plan"] == pytest.approx(0.3) and one["s_per_plan"] == pytest.approx(0.1)
     assert tries.ks(8) == [1, 2, 4, 8] and tries.ks(5) == [1, 2, 4, 5] and tries.ks(1) == [1]
+    assert two["shortcut_over_bound"] is None  # rows written before shortcuts: none to report
+    row["tries"][0] |= {"shortcut_moves": [3, None, None], "shortcut_s": 0.1}
+    row["tries"][1] |= {"shortcut_moves": [2, 2, None], "shortcut_s": 0.2}
+    assert tries.best_of(row, 1)["shortcut_over_bound"] == 1.5
+    assert tries.best_of(row, 2)["shortcut_over_bound"] == pytest.approx((2 / 2 + 2 / 2) / 2)
+    row["tries"][0]["shortcut_moves"][0] = 1  # shorter after its shortcut, but the longer episode:
+    assert tries.best_of(row, 2)["shortcut_over_bound"] == pytest.approx((2 / 2 + 2 / 2) / 2)  # not the one plan.py keeps
+    row["tries"][0]["shortcut_moves"][0] = 3
+    assert "within_horizon" not in tries.best_of(row, 2)
+    # Played past the size's horizon: which plans fit in it, as played and after the shortcut.
+    within = default_max_steps(4)
+    row |= {"modules": 4, "max_steps": 2 * within}
+    row["tries"][1] |= {"moves": [within + 1, within, None], "shortcut_moves": [within - 1, within, None]}
+    longer = tries.best_of(row, 2)
+    assert longer["within_horizon"] == pytest.approx(2 / 3)  # pair 0's try 0 (4 moves) and pair 1
+    row["tries"] = row["tries"][1:]
+    alone = tries.best_of(row, 1)
+    assert alone["within_horizon"] == pytest.approx(1 / 3) and alone["shortcut_within_horizon"] == pytest.approx(2 / 3)
+
+
+def test_every_try_records_its_shortcut_plans_no_longer_than_its_episodes(tries):
+    from msrs_torchrl.checkpoint import load_policy
+    from msrs_torchrl.evaluation import draw_pairs
+
+    starts, goals = draw_pairs(8, 6, torch.Generator().manual_seed(3))
+    played = tries.play_try(load_policy(CHECKPOINT, num_modules=8), starts, goals, 60, "opening_sampled", seed=1)
+    assert any(played["solved"]) and len(played["shortcut_moves"]) == 6
+    for moves, short in zip(played["moves"], played["shortcut_moves"], strict=True):
+        assert (moves is None) == (short is None) and (moves is None or short <= moves)
 
 
 def test_try_zero_is_the_rows_episode_and_a_resumed_run_plays_only_the_rest(tries, load_experiment, monkeypatch):

@@ -283,6 +283,7 @@ class PlanConfig:
     exact_fallback: bool = no_check()
     rollout_mode: str = one_of(ROLLOUT_MODES)
     rollout_tries: Any = _optional_int_at_least(1)
+    shortcut: bool = no_check()
     weight: float = _key(lambda v: v >= 1, "must be >= 1 (the plan's bound: length <= weight x optimum)")
     out: Any = no_check()
     figure: Any = no_check()

@@ -10,6 +10,8 @@
   :func:`policy_search_batch`, many pairs at once);
 * :mod:`.rollout` -- :func:`policy_rollout` and :func:`loop_free_actions`, a policy run greedily
   without revisiting configurations;
+* :mod:`.shortcut` -- :func:`shortcut_plan`, a plan shortened through its own configurations
+  (the detours of a wandering rollout cut out);
 * :mod:`.states` -- :func:`configuration_hash`, batched identities of configurations;
 * :mod:`.bounds` -- :func:`moves_lower_bound`, a lower bound on plan lengths where exact search
   cannot finish;
@@ -29,6 +31,7 @@ from msrs_torchrl.planning.exact import (
 from msrs_torchrl.planning.planner import METHODS, PlanResult, plan, plan_with_details
 from msrs_torchrl.planning.rollout import drawn_ranking, loop_free_actions, policy_rollout
 from msrs_torchrl.planning.search import policy_search, policy_search_batch
+from msrs_torchrl.planning.shortcut import shortcut_plan
 from msrs_torchrl.planning.states import configuration_hash
 
 __all__ = [
@@ -47,6 +50,7 @@ __all__ = [
     "policy_rollout",
     "drawn_ranking",
     "loop_free_actions",
+    "shortcut_plan",
     "configuration_hash",
     "moves_lower_bound",
 ]

@@ -237,6 +237,14 @@ MIN_DEFAULT_MOVES = 64
 DEFAULT_ROLLOUT_TRIES = 4
 
 
+#: ``plan.py``'s rollout steps when ``max_moves`` is null, in training horizons: an episode that
+#: has not arrived within the horizon mostly arrives later, and the shortcut takes most of its
+#: wandering out again (50 modules, 150 line pairs, one episode: 87.3% within 1,000 steps, 96.7%
+#: within 2,000; docs/large-n.md, "Shortcuts"). Drawn tries stop at the first arrival, so the
+#: longer budget costs time only where every try is still on its way.
+ROLLOUT_HORIZONS = 2
+
+
 def default_max_moves(n: int) -> int:
     """``plan.py``'s depth when ``max_moves`` is null: 64 moves, or the training horizon at
     ``n`` modules where that is longer (80 at 14 modules, 160 at 20, 360 at 30)."""
@@ -260,6 +268,7 @@ def _options(cfg: dict, n: int) -> dict:
     if method == "search":
         return {"beam_width": int(cfg["beam_width"]), "max_depth": depth}
     if method == "rollout":
+        depth = ROLLOUT_HORIZONS * default_max_moves(n) if moves is None else depth
         mode, tries = cfg.get("rollout_mode", "opening_sampled"), cfg.get("rollout_tries")
         sampled = mode.endswith("_sampled")
         tries = (DEFAULT_ROLLOUT_TRIES if sampled else 1) if tries is None else int(tries)
@@ -287,7 +296,8 @@ def run_plan(cfg: dict) -> dict:
     n = start.shape[0]
     policy, model = (None, None) if cfg["method"] in ("exact", "bounded") else _policy_for(cfg.get("checkpoint"), n)
     try:
-        result = plan_with_details(start, goal, cfg["method"], policy=policy, protocol=cfg.get("protocol"), **_options(cfg, n))
+        result = plan_with_details(start, goal, cfg["method"], policy=policy, protocol=cfg.get("protocol"),
+                                   shortcut=bool(cfg.get("shortcut", True)), **_options(cfg, n))
     except PathNotFoundError as err:
         raise ValueError(f"no plan found: {err}") from None
     states = _replay(start, result.actions)
@@ -316,6 +326,7 @@ def run_plan(cfg: dict) -> dict:
         "lower_bound": bound,
         "ratio_to_lower_bound": round(moves / bound, 4) if bound else 1.0,  # moves / optimum is at most this
         "seconds": round(result.seconds, 4),
+        "shortcut_cut": result.shortcut_cut,  # moves the shortcut cut out (null: shortcut=false, or the exact plan)
         "actions": [int(a) for a in result.actions],
         "states_include_start": True,
         "states": [(s + offset).tolist() for s in states],
@@ -370,7 +381,7 @@ def plan_json(plan: dict) -> str:
 
 def summary_line(plan: dict) -> str:
     """``6 modules: 8 moves (lower bound 7), method auto: search (beam 512) with
-    factorised8_paper.pt, 0.41 s``."""
+    factorised8_paper.pt, 0.41 s`` (and ``, 15 moves cut by the shortcut`` where it cut any)."""
     if plan["moves"] == 0:
         length = "0 moves (the start already matches the goal)"
     elif plan["used"] == "exact":
@@ -386,4 +397,6 @@ def summary_line(plan: dict) -> str:
         how += f": {plan['used']}"
     if plan["model"] and plan["used"] != "exact":
         how += f" with {Path(plan['model']).name}"
-    return f"{plan['modules']} modules: {length}, {how}, {plan['seconds']:.2f} s"
+    cut = plan.get("shortcut_cut")
+    shortened = f", {cut} move{'s' if cut > 1 else ''} cut by the shortcut" if cut else ""
+    return f"{plan['modules']} modules: {length}, {how}, {plan['seconds']:.2f} s{shortened}"

@@ -13,6 +13,7 @@ from msrs_torchrl.planning.bounds import moves_lower_bound
 from msrs_torchrl.planning.exact import PathNotFoundError
 from msrs_torchrl.planning.rollout import policy_rollout
 from msrs_torchrl.planning.search import _check_single, policy_search
+from msrs_torchrl.planning.shortcut import shortcut_plan
 
 __all__ = ["plan", "plan_with_details", "PlanResult", "METHODS"]
 
@@ -38,6 +39,7 @@ class PlanResult:
     model: str | None = None
     seconds: float = 0.0
     certificate: Certificate | None = None
+    shortcut_cut: int | None = None  # moves shortcut=True cut out (None: not asked, or an exact plan)
 
 
 def _heuristic_search(start, goal, weight: float, time_limit: float | None, max_nodes: int | None = None):
@@ -117,6 +119,9 @@ def plan_with_details(start, goal, method: str = "auto", policy=None, protocol: 
     """:func:`plan`, with what produced the plan (:class:`PlanResult`)."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    shortcut = options.pop("shortcut", False)
+    if not isinstance(shortcut, bool):
+        raise ValueError(f"shortcut must be True or False, got {shortcut!r}")
     model = None
     if method in ("exact", "bounded"):
         policy = None
@@ -150,12 +155,20 @@ def plan_with_details(start, goal, method: str = "auto", policy=None, protocol: 
         rule = ", ".join(r for r in (rule, "sampled" if options.get("sampled") else None,
                                      f"best of {tries}" if tries > 1 else None) if r)
         used = f"rollout ({rule})" if rule else "rollout" if options.get("loop_free", True) else "rollout (greedy)"
+    cut = None
+    if shortcut and used != "exact":  # an optimal plan has nothing to cut
+        start_t = _check_single(start, None, "start", origin=True)
+        shortened = shortcut_plan(start_t, actions, _check_single(goal, start_t.shape[0], "goal", origin=False))
+        cut = len(actions) - len(shortened)
+        actions = shortened
+        if certificate is not None:  # bounded's proof holds for a shorter plan too
+            certificate = Certificate.of(len(actions), certificate.lower_bound)
     seconds = time.perf_counter() - began
     if certificate is None:  # a learned plan: its length against the lower bound on the optimum
         start_t = _check_single(start, None, "start", origin=True)
         bound = int(moves_lower_bound(start_t, _check_single(goal, start_t.shape[0], "goal", origin=False)))
         certificate = Certificate.of(len(actions), bound)
-    return PlanResult(actions, method, used, used == "exact", model, seconds, certificate)
+    return PlanResult(actions, method, used, used == "exact", model, seconds, certificate, cut)
 
 
 def plan(start, goal, method: str = "auto", policy=None, protocol: str | None = None, **options) -> list[int]:
@@ -175,6 +188,11 @@ def plan(start, goal, method: str = "auto", policy=None, protocol: str | None = 
     * ``"rollout"``: :func:`policy_rollout` with ``policy`` (options: ``max_steps=64``,
       ``loop_free=True``, ``guarded=False``, ``opening=False``, ``sampled=False``, ``seed=0``,
       ``tries=1``: with ``sampled``, the first of that many drawn episodes to arrive).
+
+    ``shortcut=True`` (every method but ``"exact"``): the plan shortened through its own
+    configurations (:func:`~msrs_torchrl.planning.shortcut_plan`: where one move joins two
+    configurations it passes through, what lies between is cut out), never longer;
+    :class:`PlanResult`'s ``shortcut_cut`` says how many moves it cut.
 
     Without a ``policy`` the policy methods use the shipped model that
     :mod:`msrs_torchrl.pretrained` names for n modules under ``protocol`` (``"paper"`` or
