@@ -94,10 +94,11 @@ def test_two_workers_give_rows_like_one_worker_and_the_same_distribution():
     assert stats.fisher_exact(table).pvalue > 1e-3
 
 
-def test_worker_policies_follow_the_weights_of_the_main_process():
+def test_worker_policies_follow_the_weights_of_the_main_process_and_shutdown_keeps_the_thread_count():
     cfg = compose_config("config", [*SMALL, "collector.workers=2"])
     env = make_env(cfg, 64, seed=0)
     policy, _, _ = make_models(cfg, env.action_spec)
+    torch.set_num_threads(1)
     collector = make_collector(cfg, env, policy, epochs=2)
     noop = lattice.noop_action(3)
     batches = iter(collector)
@@ -112,6 +113,7 @@ def test_worker_policies_follow_the_weights_of_the_main_process():
     second = as_rows(next(batches))
     shutdown_collector(collector)
     assert (second["action"] == noop).all()
+    assert torch.get_num_threads() == 1  # shutting the workers down leaves this process's threads as they were
 
 
 def test_worker_seeds_differ_by_seed_worker_and_epoch():
@@ -123,18 +125,6 @@ def test_worker_seeds_differ_by_seed_worker_and_epoch():
 def test_workers_must_divide_the_episodes():
     with pytest.raises(ConfigError, match="collector.workers=3: must divide collector.episodes_per_epoch=64"):
         validate_config(compose_config("config", [*SMALL, "collector.workers=3"]))
-
-
-def test_shutting_a_multi_worker_collector_down_keeps_the_thread_count():
-    cfg = compose_config("config", [*SMALL, "collector.episodes_per_epoch=8", "collector.workers=2"])
-    env = make_env(cfg, 8, seed=0)
-    policy, _, _ = make_models(cfg, env.action_spec)
-    torch.set_num_threads(1)
-    collector = make_collector(cfg, env, policy, epochs=1)
-    for _ in collector:
-        pass
-    shutdown_collector(collector)
-    assert torch.get_num_threads() == 1
 
 
 def test_training_with_two_workers_runs_and_resumes(tmp_path):

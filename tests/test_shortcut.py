@@ -90,8 +90,10 @@ def test_bad_plans_are_one_clear_error():
     invalid = int((~mask).nonzero().flatten()[0])
     with pytest.raises(ValueError, match="move 0 of the plan .* is not a valid move"):
         shortcut_plan(start, [invalid])
-    with pytest.raises(ValueError, match="move indices"):
-        shortcut_plan(start, [noop])
+    with pytest.raises(ValueError, match=r"move 1 of the plan \(action .*\) is not a move index"):
+        shortcut_plan(start, [int(mask.nonzero().flatten()[0]), noop])
+    with pytest.raises(ValueError, match=r"the goal must have the start's shape \(4, 3\), got \(5, 3\)"):
+        shortcut_plan(start, [], goal=lattice.line_configuration(5))
     valid = int(mask.nonzero().flatten()[0])
     with pytest.raises(ValueError, match="does not end at the goal"):
         shortcut_plan(start, [valid], goal=start)

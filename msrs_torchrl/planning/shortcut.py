@@ -30,15 +30,19 @@ def shortcut_plan(start: torch.Tensor, plan, goal: torch.Tensor | None = None, c
     ``plan`` ends) whose every configuration is one ``plan`` passes through: ``plan``'s
     actions (a sequence of valid action indices) with detours cut out. Never longer than
     ``plan``; ``plan`` itself where no move skips anything. Raises ``ValueError`` if ``plan``
-    has an invalid move or does not end at ``goal``."""
+    has an invalid move or does not end at ``goal``, or ``goal`` is not of ``start``'s shape."""
     start = torch.as_tensor(start, dtype=torch.int64)
     actions = [int(a) for a in plan]
     noop = lattice.noop_action(start.shape[-2])
-    if any(not 0 <= a < noop for a in actions):
-        raise ValueError(f"the plan's actions must be move indices in [0, {noop}), got {actions}")
+    bad = next((step for step, a in enumerate(actions) if not 0 <= a < noop), None)
+    if bad is not None:
+        raise ValueError(f"move {bad} of the plan (action {actions[bad]}) is not a move index in [0, {noop})")
+    goal = None if goal is None else torch.as_tensor(goal, dtype=torch.int64)
+    if goal is not None and goal.shape != start.shape:
+        raise ValueError(f"the goal must have the start's shape {tuple(start.shape)}, got {tuple(goal.shape)}")
     trajectory = _replay(start, actions)  # (T + 1, n, 3)
     masks = _checked_masks(trajectory, actions, chunk, ValueError)  # (T, A)
-    goal = trajectory[-1] if goal is None else torch.as_tensor(goal, dtype=torch.int64)
+    goal = trajectory[-1] if goal is None else goal
     # The goal node: the first configuration on the plan that matches the goal (any labelling).
     arrived = lattice.matches_goal(trajectory, goal.expand_as(trajectory))
     if not bool(arrived[-1]):
