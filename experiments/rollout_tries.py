@@ -11,8 +11,9 @@ plays every pair ``--tries`` times in a sampled ``--mode`` (default ``opening_sa
 seed: ``--seed`` + try, so try 0 plays ``large_n_planning.py``'s episodes of the same mode. Best
 of k (k = 1, 2, 4, ... ``--tries``): a pair is solved if one of its first k tries is, with the
 shortest of those plans (and its length after ``shortcut_plan``, ``plan.py``'s default: the
-plan shortened through its own configurations); seconds per plan add up the k tries (``policy_rollout(..., tries=k)``
-plays its k episodes in one batch and stops at the first to arrive, so it takes less).
+plan shortened through its own configurations); seconds per plan add up the k tries
+(``policy_rollout(..., tries=k)`` plays its k episodes in one batch and stops at the first to
+arrive, so it takes less).
 
 ``--horizon 2`` plays each episode twice the size's horizon and counts the pairs whose plan,
 as played and after the shortcut, still fits in the size's horizon.
@@ -70,19 +71,16 @@ def best_of(row: dict, k: int) -> dict:
            "s_per_plan": sum(t["s"] for t in tries) / pairs, "solved": [int(s) for s in solved],
            "shortcut_over_bound": None}
     if ratios and all("shortcut_moves" in t for t in tries):  # rows written before shortcuts have none
-        # The shortest try's shortcut (of equally long ones, the first): what plan.py shortens.
-        short = [min((t["moves"][i], j, t["shortcut_moves"][i]) for j, t in enumerate(tries) if t["moves"][i] is not None)[2]
-                 for i in range(pairs) if solved[i]]
-        bounds = [bound for bound, ok in zip(row["bounds"], solved, strict=True) if ok]
-        out["shortcut_over_bound"] = sum(m / bound for m, bound in zip(short, bounds, strict=True)) / len(short)
+        # Per solved pair, the shortest try's shortcut (of equally long ones, the first): what plan.py shortens.
+        short = {i: min((t["moves"][i], j, t["shortcut_moves"][i]) for j, t in enumerate(tries) if t["moves"][i] is not None)[2]
+                 for i in range(pairs) if solved[i]}
+        out["shortcut_over_bound"] = sum(m / row["bounds"][i] for i, m in short.items()) / len(short)
         out["shortcut_s_per_plan"] = sum(t["shortcut_s"] for t in tries) / pairs
         # Episodes played past the size's horizon (--horizon > 1): the pairs whose plan fits in it.
         within = default_max_steps(row["modules"]) if "modules" in row else None
         if within is not None and row.get("max_steps", within) > within:
-            best_short = [min(((t["moves"][i], j, t["shortcut_moves"][i]) for j, t in enumerate(tries) if t["moves"][i] is not None),
-                              default=(None, None, None))[2] for i in range(pairs)]
             out["within_horizon"] = sum(b is not None and b <= within for b in best) / pairs
-            out["shortcut_within_horizon"] = sum(b is not None and b <= within for b in best_short) / pairs
+            out["shortcut_within_horizon"] = sum(m <= within for m in short.values()) / pairs
     return out
 
 

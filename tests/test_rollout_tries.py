@@ -78,3 +78,14 @@ def test_try_zero_is_the_rows_episode_and_a_resumed_run_plays_only_the_rest(trie
     assert played == [5 + 2]  # only the third try, with its own draw seed
     assert resumed["tries"][:2] == first["tries"] and [b["k"] for b in resumed["best_of"]] == [1, 2, 3]
     assert resumed["tries"][2]["seed"] == 7
+
+
+def test_the_committed_shortcut_rows_summarise_their_own_tries(tries):
+    """The best-of summaries in docs/results-data are what ``best_of`` makes of the tries they hold."""
+    import json
+
+    files = sorted((ROOT / "docs" / "results-data" / "large_n").glob("shortcut_tries_*.json"))
+    assert files
+    for path in files:
+        for row in json.loads(path.read_text()):
+            assert row["best_of"] == [tries.best_of(row, k) for k in tries.ks(len(row["tries"]))], path.name
