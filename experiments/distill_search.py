@@ -18,7 +18,7 @@ fine-tuning did not close that gap (docs/large-n.md). This closes it by imitatio
 2. plans from there with the policy search guided by the current policy (``--beam``, then 4x
    where that finds nothing), labels every state on each plan with its planned move, and adds
    them to the dataset of all rounds; with ``--handover failures`` it also plays the policy
-   alone (loop-free and sampled) on ``--probe-pairs`` more fresh pairs and plans from
+   alone (``--probe-modes``: loop-free and sampled) on ``--probe-pairs`` more fresh pairs and plans from
    ``--per-failure`` configurations of every failed episode, so the labels land where the
    policy goes wrong (``--pairs 0``: only there; at 50 modules the policy alone fails in the
    last stretch, where the search's plans are tens of moves, not hundreds);
@@ -28,8 +28,11 @@ fine-tuning did not close that gap (docs/large-n.md). This closes it by imitatio
    (``evaluation.displaced_module_pairs``: a goal cell walled in, to fill by a detour, the
    endgame the policy loses at 50 modules), searched to at most ``DISPLACED_DEPTH`` moves;
 3. trains the actor by behaviour cloning (the masked actor's cross-entropy on the labelled
-   moves; ``--epochs`` passes over the dataset, Adam at ``--lr``);
-4. measures the policy alone, sampled and loop-free, on fixed held-out pairs (``--eval-pairs``
+   moves; ``--epochs`` passes over the dataset, Adam at ``--lr``); ``--anchor W`` adds ``W`` x
+   the KL divergence from the starting policy to the actor on the same states, so the labels
+   move its probabilities without making it more certain everywhere (the drawn modes need
+   its spread);
+4. measures the policy alone (``--eval-modes``: sampled and loop-free) on fixed held-out pairs (``--eval-pairs``
    of each start, ``--eval-seed``: the same pairs whatever ``--seed``; line starts only at the
    ``--also-modules`` sizes) at the horizon ``default_max_steps(n)``.
 
@@ -71,10 +74,15 @@ from msrs_torchrl.evaluation import (
     replay_valid_batch,
     run_episodes,
 )
+from msrs_torchrl.evaluation.modes import MODES
 from msrs_torchrl.networks import actor_network
 from msrs_torchrl.training.demonstrations import behaviour_cloning_loss, search_planner
 
 STARTS = ("line", "random")
+
+#: The modes the policy alone is probed and measured in unless told (``--probe-modes``, ``--eval-modes``).
+PROBE_MODES = ("loop_free", "sampled")
+EVAL_MODES = ("sampled", "loop_free")
 
 #: The deepest search from a displaced-module endgame: their plans take a few to about a hundred
 #: moves (docs/large-n.md), and a search that finds none within the horizon would cost a full one.
@@ -113,13 +121,14 @@ def handover_states(policy, starts, goals, max_steps: int, generator: torch.Gene
 
 @torch.no_grad()
 def failure_states(policy, starts, goals, max_steps: int, per_failure: int, generator: torch.Generator,
-                   seed: int, after: float = 0.0) -> tuple[torch.Tensor, torch.Tensor, dict]:
-    """Where the policy alone goes wrong: each pair played loop-free and sampled for
+                   seed: int, after: float = 0.0,
+                   modes: tuple[str, ...] = PROBE_MODES) -> tuple[torch.Tensor, torch.Tensor, dict]:
+    """Where the policy alone goes wrong: each pair played in each of ``modes`` for
     ``max_steps``; from every failed episode, ``per_failure`` configurations drawn from its
     trajectory after the fraction ``after`` of it (0: its start included), with their goals;
     and the failures per mode."""
     picked, picked_goals, failures = [], [], {}
-    for mode in ("loop_free", "sampled"):
+    for mode in modes:
         result = run_episodes(policy, starts, goals, max_steps, mode=mode, seed=seed)
         failed = (~result.success).nonzero().flatten()
         failures[mode] = len(failed)
@@ -162,10 +171,25 @@ def labelled_plans(guide, starts, goals, beam: int, max_depth: int) -> tuple[Ten
     return data, failed
 
 
-def clone_epochs(actor, optimizer, data, epochs: int, batch_size: int, generator: torch.Generator) -> float:
+def anchored_loss(actor, batch, anchor=None, weight: float = 0.0) -> torch.Tensor:
+    """Behaviour cloning on ``batch``, plus ``weight`` x KL(``anchor`` || ``actor``) on its
+    states where ``anchor`` (a frozen policy) is given."""
+    loss = behaviour_cloning_loss(actor, batch)
+    if anchor is None or not weight:
+        return loss
+    with torch.no_grad():
+        reference = anchor.get_dist(batch)
+    # Masked actions have probability 0 in the reference, so they add nothing; logits are
+    # normalised log-probabilities floored at a finite value, so no 0 x inf.
+    kl = (reference.probs * (reference.logits - actor.get_dist(batch).logits)).sum(-1).mean()
+    return loss + weight * kl
+
+
+def clone_epochs(actor, optimizer, data, epochs: int, batch_size: int, generator: torch.Generator,
+                 anchor=None, anchor_weight: float = 0.0) -> float:
     """``epochs`` shuffled passes of behaviour cloning over ``data`` (a TensorDict, or a dict of
     them by module count: each batch holds one size, the batches of all sizes in one shuffled
-    order); the last pass's mean loss."""
+    order), anchored to ``anchor`` where given (:func:`anchored_loss`); the last pass's mean loss."""
     datasets = list(data.values()) if isinstance(data, dict) else [data]
     network = actor_network(actor).train()
     losses = []
@@ -177,7 +201,7 @@ def clone_epochs(actor, optimizer, data, epochs: int, batch_size: int, generator
             batches += [(which, order[begin:begin + batch_size]) for begin in range(0, len(order), batch_size)]
         for i in torch.randperm(len(batches), generator=generator).tolist():
             which, index = batches[i]
-            loss = behaviour_cloning_loss(actor, datasets[which][index])
+            loss = anchored_loss(actor, datasets[which][index], anchor, anchor_weight)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -186,12 +210,12 @@ def clone_epochs(actor, optimizer, data, epochs: int, batch_size: int, generator
     return sum(losses) / max(len(losses), 1)
 
 
-def held_out(policy, eval_pairs: dict, seed: int) -> dict:
+def held_out(policy, eval_pairs: dict, seed: int, modes: tuple[str, ...] = EVAL_MODES) -> dict:
     """The policy alone on the held-out pairs (``{name: (starts, goals)}``, each at its size's
     horizon ``default_max_steps``): success per name and mode, as ``{name}_{mode}``."""
     out = {}
     for name, (starts, goals) in eval_pairs.items():
-        for mode in ("sampled", "loop_free"):
+        for mode in modes:
             out[f"{name}_{mode}"] = run_episodes(policy, starts, goals, default_max_steps(starts.shape[1]),
                                                  mode=mode, seed=seed).success_rate
     return out
@@ -209,7 +233,8 @@ def round_labels(actor, m: int, pairs: int, r: int, args: argparse.Namespace, ge
     if args.handover == "failures":
         more = draw_mixed(m, args.probe_pairs, generator)
         failed_at, failed_goals, probe = failure_states(actor, *more, horizon, args.per_failure, generator,
-                                                        args.seed * 1000 + r, args.failure_after)
+                                                        args.seed * 1000 + r, args.failure_after,
+                                                        tuple(args.probe_modes))
         starts, goals = torch.cat([starts, failed_at]), torch.cat([goals, failed_goals])
         info = {f"probe_{mode}_failed": count for mode, count in probe.items()}
     guide = copy.deepcopy(actor).eval()
@@ -233,9 +258,11 @@ def distilled_config(config: dict, args: argparse.Namespace, next_round: int = 1
     distill = {"from": str(args.checkpoint), "dataset": None if args.dataset is None else str(args.dataset),
                "pairs": args.pairs, "beam": args.beam, "epochs": args.epochs, "lr": args.lr,
                "batch_size": args.batch_size, "seed": args.seed, "handover": args.handover,
-               "also_modules": list(args.also_modules), "also_pairs": args.also_pairs, "displaced": args.displaced}
+               "also_modules": list(args.also_modules), "also_pairs": args.also_pairs, "displaced": args.displaced,
+               "anchor": args.anchor}
     if args.handover == "failures":
-        distill |= {"probe_pairs": args.probe_pairs, "per_failure": args.per_failure, "failure_after": args.failure_after}
+        distill |= {"probe_pairs": args.probe_pairs, "per_failure": args.per_failure, "failure_after": args.failure_after,
+                    "probe_modes": list(args.probe_modes)}
     if not args.resume:
         if "distill" in config:
             distill["previous"] = config["distill"]
@@ -292,6 +319,8 @@ def main(argv: list[str] | None = None) -> int:
                              "and from configurations of the policy's failed episodes on --probe-pairs more pairs")
     parser.add_argument("--probe-pairs", type=int, default=500, help="--handover failures: pairs the policy plays alone per round")
     parser.add_argument("--per-failure", type=int, default=2, help="--handover failures: configurations planned from per failed episode")
+    parser.add_argument("--probe-modes", nargs="+", choices=MODES, default=list(PROBE_MODES),
+                        help="--handover failures: the modes the probe pairs are played in")
     parser.add_argument("--failure-after", type=float, default=0.0,
                         help="--handover failures: draw those configurations after this fraction of the episode (0 to 1; "
                              "0.5: its second half, where a failed episode wanders near its goal)")
@@ -307,6 +336,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--lr", type=float, default=1e-4)
     parser.add_argument("--eval-pairs", type=int, default=100, help="held-out pairs of each start")
+    parser.add_argument("--eval-modes", nargs="+", choices=MODES, default=list(EVAL_MODES),
+                        help="the modes the held-out pairs are played in (best.pt: the round with the highest sum)")
+    parser.add_argument("--anchor", type=float, default=0.0,
+                        help="weight of the KL divergence from the starting policy in the loss (0: behaviour cloning alone)")
     parser.add_argument("--seed", type=int, default=0, help="seeds the training pairs, hand-overs and batches")
     parser.add_argument("--eval-seed", type=int, default=10_000, help="seeds the held-out pairs (the same for every --seed)")
     parser.add_argument("--threads", type=int, default=1)
@@ -317,11 +350,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.modules < 2 or min(args.rounds, args.beam, args.epochs, args.batch_size, args.eval_pairs,
                                args.probe_pairs, args.per_failure) < 1 or min(args.pairs, args.also_pairs) < least_pairs \
             or args.lr <= 0 or any(m < 2 or m == args.modules for m in args.also_modules) \
-            or not 0 <= args.failure_after <= 1 or args.displaced < 0:
+            or not 0 <= args.failure_after <= 1 or args.displaced < 0 or args.anchor < 0:
         parser.error("need --modules >= 2, --also-modules >= 2 and other than --modules, --lr > 0, "
                      "--rounds, --probe-pairs, --per-failure, --beam, --epochs, --batch-size, --eval-pairs >= 1, "
                      "--pairs and --also-pairs >= 1 (>= 0 with --handover failures or --displaced), --displaced >= 0, "
-                     "--failure-after in [0, 1]")
+                     "--failure-after in [0, 1], --anchor >= 0")
     torch.set_num_threads(args.threads)
     n, sizes = args.modules, [args.modules, *sorted(set(args.also_modules))]
     files = {name: args.out / f"{name}.pt" for name in ("policy", "best", "dataset", "optimizer")}
@@ -353,6 +386,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.exit(2, f"distill_search.py: error: {error}\n")
     state = {**state, "config": distilled_config(state["config"], args, next_round=len(history["rounds"]))}
     optimizer = torch.optim.Adam(actor_network(actor).parameters(), lr=args.lr)
+    anchor = None
+    if args.anchor:  # the run's first policy: a resumed run's is the file its first command started from
+        source = Path(state["config"]["distill"]["from"]) if args.resume else args.checkpoint
+        try:
+            anchor = policy_from_state(load_checkpoint(source), source, num_modules=n).eval()
+        except (OSError, ValueError) as error:
+            parser.exit(2, f"distill_search.py: error: --anchor: the starting policy {source}: {error}\n")
+        for parameter in actor_network(anchor).parameters():
+            parameter.requires_grad_(False)
     if args.resume and files["optimizer"].is_file():
         optimizer.load_state_dict(torch.load(files["optimizer"], weights_only=False))
         for group in optimizer.param_groups:  # Adam's moments go on; the rate is this command's --lr
@@ -365,7 +407,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     began = time.perf_counter()
     if not history["rounds"]:  # round 0: the starting policy, measured the same way
-        history["rounds"].append({"round": 0, "frames": 0, **held_out(actor, eval_pairs, args.seed)})
+        history["rounds"].append({"round": 0, "frames": 0, **held_out(actor, eval_pairs, args.seed, tuple(args.eval_modes))})
         print(json.dumps(history["rounds"][-1]), flush=True)
         for name in ("policy", "best"):
             atomic_save(_policy_file(state, actor, 0), files[name])
@@ -384,17 +426,18 @@ def main(argv: list[str] | None = None) -> int:
                 data[m] = torch.cat([data[m], new]) if m in data else new
             row |= info if m == n else {f"m{m}_{k}": v for k, v in info.items()}
         planned = time.perf_counter() - t0
-        loss = clone_epochs(actor, optimizer, data, args.epochs, args.batch_size, gen)
+        loss = clone_epochs(actor, optimizer, data, args.epochs, args.batch_size, gen, anchor, args.anchor)
         row |= {"frames": int(data[n].shape[0]) if n in data else 0,
                 **{f"m{m}_frames": int(data[m].shape[0]) for m in sizes[1:] if m in data},
                 "bc_loss": loss, "plan_s": planned, "train_s": time.perf_counter() - t0 - planned,
-                **held_out(actor, eval_pairs, args.seed)}
+                **held_out(actor, eval_pairs, args.seed, tuple(args.eval_modes))}
         row["round_s"] = time.perf_counter() - t0
         history["rounds"].append(row)
         atomic_save(_policy_file(state, actor, r), files["policy"])
         atomic_save(data, files["dataset"])
         atomic_save(optimizer.state_dict(), files["optimizer"])
-        score = [sum(v for k, v in x.items() if k.endswith(("_sampled", "_loop_free"))) for x in history["rounds"]]
+        rates = [f"{name}_{mode}" for name in eval_pairs for mode in args.eval_modes]
+        score = [sum(x.get(k, 0.0) for k in rates) for x in history["rounds"]]
         if score[-1] >= max(score):
             atomic_save(_policy_file(state, actor, r), files["best"])
         atomic_write_text(history_file, json.dumps(history, indent=1) + "\n")

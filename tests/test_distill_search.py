@@ -188,3 +188,38 @@ def test_displaced_endgames_add_their_plans_each_round_at_every_size(ds, tmp_pat
         assert row[f"{prefix}displaced_no_plan"] == 0
     data = torch.load(out / "dataset.pt", weights_only=False)
     assert data[8].shape[0] == row["frames"] and data[6].shape[0] == row["m6_frames"]
+
+
+def test_the_anchor_is_zero_at_the_starting_policy_and_holds_it_near(ds):
+    actor = load_policy(CHECKPOINT, num_modules=5)
+    anchor = load_policy(CHECKPOINT, num_modules=5)
+    data, _ = ds.labelled_plans(actor, *ds.draw_mixed(5, 8, torch.Generator().manual_seed(4)), beam=8, max_depth=40)
+    # at the anchor itself the KL term adds nothing to behaviour cloning
+    assert torch.isclose(ds.anchored_loss(actor, data, anchor, 1.0), ds.behaviour_cloning_loss(actor, data))
+    free, held = load_policy(CHECKPOINT, num_modules=5), load_policy(CHECKPOINT, num_modules=5)
+    for policy, weight in ((free, 0.0), (held, 5.0)):
+        optimizer = torch.optim.Adam(ds.actor_network(policy).parameters(), lr=1e-3)
+        ds.clone_epochs(policy, optimizer, data, 5, 16, torch.Generator().manual_seed(0), anchor, weight)
+    with torch.no_grad():
+        reference = anchor.get_dist(data)
+        drift = [float((reference.probs * (reference.logits - p.get_dist(data).logits)).sum(-1).mean()) for p in (free, held)]
+    assert 0 < drift[1] < 0.5 * drift[0]  # the anchored actor stays closer to where it started
+
+
+def test_probe_and_eval_modes_name_their_rows_and_the_anchor_is_recorded(ds, tmp_path, capsys):
+    out = tmp_path / "modes"
+    args = ["--modules", "8", "--checkpoint", str(CHECKPOINT), "--out", str(out), "--pairs", "0", "--handover",
+            "failures", "--probe-pairs", "6", "--per-failure", "1", "--eval-pairs", "2", "--epochs", "1", "--beam", "8",
+            "--rounds", "1", "--probe-modes", "opening_sampled", "--eval-modes", "guarded_sampled", "--anchor", "0.5"]
+    assert ds.main(args) == 0
+    rows = json.loads((out / "history.json").read_text())["rounds"]
+    assert {"line_guarded_sampled", "random_guarded_sampled"} <= set(rows[0]) and "line_sampled" not in rows[0]
+    assert "probe_opening_sampled_failed" in rows[1] and "probe_sampled_failed" not in rows[1]
+    distill = load_policy(out / "policy.pt").config["distill"]
+    assert distill["anchor"] == 0.5 and distill["probe_modes"] == ["opening_sampled"]
+    for bad, says in ((["--anchor", "-1"], "--anchor >= 0"), (["--eval-modes", "best"], "invalid choice: 'best'")):
+        with pytest.raises(SystemExit) as stop:
+            ds.main([*args[:-6], *bad, "--out", str(tmp_path / "bad")])
+        error = capsys.readouterr().err.strip().splitlines()[-1]  # argparse: the usage, then one error line
+        assert stop.value.code == 2 and ": error: " in error and says in error
+        assert not (tmp_path / "bad").exists()

@@ -84,8 +84,9 @@ def test_the_committed_shortcut_rows_summarise_their_own_tries(tries):
     """The best-of summaries in docs/results-data are what ``best_of`` makes of the tries they hold."""
     import json
 
-    files = sorted((ROOT / "docs" / "results-data" / "large_n").glob("shortcut_tries_*.json"))
-    assert files
+    folder = ROOT / "docs" / "results-data" / "large_n"
+    files = sorted([*folder.glob("shortcut_tries_*.json"), *folder.glob("anchor50_*_fresh.json")])
+    assert len(files) >= 9
     for path in files:
         for row in json.loads(path.read_text()):
             assert row["best_of"] == [tries.best_of(row, k) for k in tries.ks(len(row["tries"]))], path.name
