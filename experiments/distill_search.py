@@ -55,6 +55,7 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict
+from torch.distributions import kl_divergence
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
@@ -179,10 +180,8 @@ def anchored_loss(actor, batch, anchor=None, weight: float = 0.0) -> torch.Tenso
         return loss
     with torch.no_grad():
         reference = anchor.get_dist(batch)
-    # Masked actions have probability 0 in the reference, so they add nothing; logits are
-    # normalised log-probabilities floored at a finite value, so no 0 x inf.
-    kl = (reference.probs * (reference.logits - actor.get_dist(batch).logits)).sum(-1).mean()
-    return loss + weight * kl
+    # Both are masked by the same action_mask: torch's Categorical KL counts the masked actions as 0.
+    return loss + weight * kl_divergence(reference, actor.get_dist(batch)).mean()
 
 
 def clone_epochs(actor, optimizer, data, epochs: int, batch_size: int, generator: torch.Generator,

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from torch.distributions import kl_divergence
 
 from msrs_torchrl import lattice
 from msrs_torchrl.checkpoint import load_policy
@@ -202,7 +203,7 @@ def test_the_anchor_is_zero_at_the_starting_policy_and_holds_it_near(ds):
         ds.clone_epochs(policy, optimizer, data, 5, 16, torch.Generator().manual_seed(0), anchor, weight)
     with torch.no_grad():
         reference = anchor.get_dist(data)
-        drift = [float((reference.probs * (reference.logits - p.get_dist(data).logits)).sum(-1).mean()) for p in (free, held)]
+        drift = [float(kl_divergence(reference, p.get_dist(data)).mean()) for p in (free, held)]
     assert 0 < drift[1] < 0.5 * drift[0]  # the anchored actor stays closer to where it started
 
 
