@@ -40,6 +40,7 @@ network:
   width: 64               # factorised: token width (128: about 2.3x slower a gradient step)
   layers: 2               # factorised: transformer blocks
   heads: 4                # factorised: attention heads (must divide width)
+  goal_neighbourhood: false  # factorised: goal tokens also see their 26 neighbouring cells (walled-in goal cells)
   init_from: null         # start from another run's networks (policy.pt or checkpoints/last.pt); factorised: from any module count
 
 loss:

@@ -76,7 +76,7 @@ from msrs_torchrl.evaluation import (
     run_episodes,
 )
 from msrs_torchrl.evaluation.modes import MODES
-from msrs_torchrl.networks import actor_network
+from msrs_torchrl.networks import actor_network, build_network
 from msrs_torchrl.training.demonstrations import behaviour_cloning_loss, search_planner
 
 STARTS = ("line", "random")
@@ -287,6 +287,19 @@ def _policy_file(state: dict, actor, rounds: int) -> dict:
             "actor": {k: v.detach().cpu().clone() for k, v in actor_network(actor).state_dict().items()}}
 
 
+def widened_state(state: dict) -> dict:
+    """A factorised policy file's state with ``goal_neighbourhood`` inputs added, at zero weight
+    (:meth:`ModuleFactorisedNet.widened`): the same policy, able to learn from the new inputs."""
+    network_config = dict(state["config"].get("network", {}))
+    if network_config.get("kind") != "factorised":
+        raise ValueError("a factorised policy is needed")
+    network = build_network(2, lattice.num_actions(2), network_config)  # the weights do not depend on n
+    network.load_state_dict(state["actor"])
+    config = copy.deepcopy(state["config"])
+    config["network"]["goal_neighbourhood"] = True
+    return {**state, "config": config, "actor": network.widened().state_dict()}
+
+
 def load_dataset(path: Path, n: int) -> dict | None:
     """An earlier run's labelled plans, ``{module count: TensorDict}`` (a run before
     ``--also-modules`` saved one TensorDict, of ``n`` modules), or None if ``path`` holds no such thing."""
@@ -339,6 +352,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="the modes the held-out pairs are played in (best.pt: the round with the highest sum)")
     parser.add_argument("--anchor", type=float, default=0.0,
                         help="weight of the KL divergence from the starting policy in the loss (0: behaviour cloning alone)")
+    parser.add_argument("--goal-neighbourhood", action="store_true",
+                        help="give the goal tokens their 26 neighbouring cells as inputs (zero weights at first: "
+                             "the starting policy's outputs; a factorised policy without them)")
     parser.add_argument("--seed", type=int, default=0, help="seeds the training pairs, hand-overs and batches")
     parser.add_argument("--eval-seed", type=int, default=10_000, help="seeds the held-out pairs (the same for every --seed)")
     parser.add_argument("--threads", type=int, default=1)
@@ -377,6 +393,11 @@ def main(argv: list[str] | None = None) -> int:
             if data is None:
                 parser.exit(2, f"distill_search.py: error: --dataset {args.dataset}: not a dataset.pt of distill_search.py\n")
         history = {"args": {k: str(v) for k, v in vars(args).items()}, "rounds": []}
+        if args.goal_neighbourhood:
+            try:
+                state = widened_state(state)
+            except ValueError as error:
+                parser.exit(2, f"distill_search.py: error: --goal-neighbourhood: {args.checkpoint}: {error}\n")
     try:
         actor = policy_from_state(state, args.checkpoint, num_modules=n)
         for m in sizes[1:]:  # every size it is taught and measured at

@@ -181,14 +181,32 @@ def test_displaced_endgames_add_their_plans_each_round_at_every_size(ds, tmp_pat
     out = tmp_path / "displaced"
     assert ds.main(["--modules", "8", "--also-modules", "6", "--also-pairs", "0", "--checkpoint", str(CHECKPOINT),
                     "--out", str(out), "--pairs", "2", "--displaced", "3", "--eval-pairs", "2", "--epochs", "1",
-                    "--beam", "8", "--rounds", "1"]) == 0
+                    "--beam", "8", "--rounds", "1", "--goal-neighbourhood"]) == 0
     row = json.loads((out / "history.json").read_text())["rounds"][1]
+    assert ds.actor_network(load_policy(out / "policy.pt")).goal_neighbourhood  # the widened network, saved and loaded
     for prefix in ("", "m6_"):
         # the displaced endgames' states are in the round's new frames, on top of the pairs' plans
         assert 0 < row[f"{prefix}displaced_frames"] <= row[f"{prefix}new_frames"]
         assert row[f"{prefix}displaced_no_plan"] == 0
     data = torch.load(out / "dataset.pt", weights_only=False)
     assert data[8].shape[0] == row["frames"] and data[6].shape[0] == row["m6_frames"]
+
+
+def test_goal_neighbourhood_widens_the_start_and_asks_for_a_factorised_policy(ds, tmp_path, capsys):
+    from msrs_torchrl.checkpoint import load_checkpoint, policy_from_state
+
+    state = load_checkpoint(CHECKPOINT)
+    wide = ds.widened_state(state)
+    assert wide["config"]["network"]["goal_neighbourhood"] and "goal_neighbourhood" not in state["config"]["network"]
+    starts, goals = ds.draw_mixed(6, 4, torch.Generator().manual_seed(2))
+    before, after = (ds.actor_network(policy_from_state(s, num_modules=6)) for s in (state, wide))
+    torch.testing.assert_close(after(starts, goals), before(starts, goals))  # zero weights: the same policy
+    with pytest.raises(SystemExit) as stop:
+        ds.main(["--modules", "4", "--checkpoint", str(ROOT / "pretrained" / "mlp4_paper.pt"), "--out", str(tmp_path / "run"),
+                 "--goal-neighbourhood"])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "--goal-neighbourhood" in err and "factorised" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "run").exists()
 
 
 def test_the_anchor_is_zero_at_the_starting_policy_and_holds_it_near(ds):

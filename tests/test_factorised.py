@@ -186,3 +186,43 @@ def test_neighbourhood_features_match_a_set_lookup(n):
             cells = {tuple(c) for c in others[b].tolist()}
             want = [[float((x + dx, y + dy, z + dz) in cells) for dx, dy, dz in offsets] for x, y, z in positions[b].tolist()]
             assert got[b].tolist() == want
+
+
+def test_goal_tokens_with_their_neighbourhood_see_a_walled_in_goal_cell():
+    """With ``goal_neighbourhood`` a goal token also reads which of its 26 neighbouring cells
+    hold a module or a goal cell: an empty goal cell walled in on all six faces
+    (``lattice.walled_in_cells``) has its six face-neighbour module bits set."""
+    from msrs_torchrl.evaluation import displaced_module_pairs
+    from msrs_torchrl.networks.factorised import GOAL_TOKEN_FEATURES, _occupied_around, token_features
+
+    starts, goals = displaced_module_pairs(20, 16, torch.Generator().manual_seed(0))
+    _, narrow = token_features(starts, goals)
+    _, wide = token_features(starts, goals, goal_neighbourhood=True)
+    assert narrow.shape == (16, 20, GOAL_TOKEN_FEATURES) and wide.shape == (16, 20, GOAL_TOKEN_FEATURES + 52)
+    torch.testing.assert_close(wide[..., :GOAL_TOKEN_FEATURES], narrow)
+    torch.testing.assert_close(wide[..., GOAL_TOKEN_FEATURES:], torch.cat([_occupied_around(goals, starts), _occupied_around(goals, goals)], -1))
+    offsets = [o for o in itertools.product((-1, 0, 1), repeat=3) if o != (0, 0, 0)]
+    faces = [i for i, o in enumerate(offsets) if sum(map(abs, o)) == 1]
+    empty = wide[..., GOAL_TOKEN_FEATURES - 2] == 0  # the goal token's "occupied" feature
+    walled = empty & (wide[..., GOAL_TOKEN_FEATURES:][..., faces].sum(-1) == 6)
+    assert walled.sum(-1).tolist() == lattice.walled_in_cells(starts, goals).tolist()
+    assert walled.any()  # the displaced endgames wall some goal cells in
+
+
+def test_a_widened_network_computes_what_it_was_widened_from(tmp_path):
+    """``widened()`` adds the goal-neighbourhood inputs at zero weight: the same outputs, and a
+    policy file of it (``network.goal_neighbourhood: true``) loads back as the same function."""
+    torch.manual_seed(7)
+    net = ModuleFactorisedNet(width=32, layers=2, heads=4).eval()
+    wide = net.widened()
+    assert wide.goal_neighbourhood and wide.goal_in.in_features == net.goal_in.in_features + 52
+    positions, goals = configurations(6, 5, seed=8)
+    torch.testing.assert_close(wide(positions, goals), net(positions, goals))
+    with pytest.raises(ValueError, match="already"):
+        wide.widened()
+    cfg = compose_config("config", ["modules=6", "network.kind=factorised", "network.width=32", "network.goal_neighbourhood=true"])
+    validate_config(cfg)
+    torch.save(policy_state(cfg, wide), tmp_path / "policy.pt")
+    loaded = actor_network(load_policy(tmp_path / "policy.pt"))
+    assert loaded.goal_neighbourhood
+    torch.testing.assert_close(loaded(positions, goals), net(positions, goals))

@@ -85,7 +85,7 @@ def test_the_committed_shortcut_rows_summarise_their_own_tries(tries):
     import json
 
     folder = ROOT / "docs" / "results-data" / "large_n"
-    files = sorted([*folder.glob("shortcut_tries_*.json"), *folder.glob("anchor50_*_fresh.json")])
+    files = sorted([*folder.glob("shortcut_tries_*.json"), *folder.glob("anchor50_*_fresh.json"), *folder.glob("disp50_*_fresh.json")])
     assert len(files) >= 9
     for path in files:
         for row in json.loads(path.read_text()):

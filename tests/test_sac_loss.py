@@ -202,7 +202,10 @@ def test_collection_samples_inverse_cdf_and_evaluation_multinomial(tmp_path):
 
 
 def test_compiled_losses_equal_the_eager_ones(setup):
-    """``compile=true`` compiles the direct path's tensor function: same losses and gradients."""
+    """``compile=true`` compiles the direct path's tensor function: same losses and gradients.
+    Traced by dynamo and AOTAutograd as ``compile=true`` does, run without inductor's code
+    generation (``aot_eager``: 40 s less on a cold cache); ``test_train.py`` trains with the
+    inductor default."""
     lean, _, batch = setup
 
     def losses_and_gradients(actor_step):
@@ -213,7 +216,7 @@ def test_compiled_losses_equal_the_eager_ones(setup):
         return out, [None if p.grad is None else p.grad.clone() for p in lean.parameters()]
 
     eager = [losses_and_gradients(actor_step) for actor_step in (True, False)]
-    lean.compile_losses()
+    lean.compile_losses(backend="aot_eager")
     try:
         compiled = [losses_and_gradients(actor_step) for actor_step in (True, False)]
     finally:

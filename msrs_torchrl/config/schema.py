@@ -109,6 +109,7 @@ class NetworkConfig:
     width: int = at_least(1)
     layers: int = at_least(1)
     heads: int = at_least(1)
+    goal_neighbourhood: bool = no_check()
     init_from: Any = no_check()  # None or a policy file / training checkpoint
 
 

@@ -4,7 +4,10 @@ no-op value, with weights that do not depend on the number of modules.
 Every module is a token (its cell, whether it is module 0, whether it sits on a goal cell, the
 distance to the nearest goal cell, and which of its 26 neighbouring cells hold another module or
 a goal cell: what the pivot rules and the goal look like around it); every goal cell is a token
-too (its cell, whether a module occupies it, the distance to the nearest module). Every feature
+too (its cell, whether a module occupies it, the distance to the nearest module; with
+``goal_neighbourhood``, also which of its 26 neighbouring cells hold a module or a goal cell: a
+goal cell walled in by modules on all six faces, which no pivot can enter, is then one token's
+input rather than something the attention has to put together from the walls' tokens). Every feature
 is a function of the token and of the *sets* of module and goal cells, so the order of goal
 cells does not matter. A stack of
 transformer blocks lets every token attend to all the others; a shared head turns each module
@@ -24,7 +27,12 @@ from torch import nn
 
 from msrs_torchrl.lattice import MOVES_PER_MODULE
 
-__all__ = ["ModuleFactorisedNet"]
+__all__ = ["ModuleFactorisedNet", "GOAL_TOKEN_FEATURES", "GOAL_NEIGHBOURHOOD_FEATURES"]
+
+#: Features of a goal token: its cell, occupied, distance to the nearest module.
+GOAL_TOKEN_FEATURES = 5
+#: What ``goal_neighbourhood`` adds to them: the 26 neighbouring cells, module or not, goal or not.
+GOAL_NEIGHBOURHOOD_FEATURES = 52
 
 #: Coordinates are divided by this (not by n - 1) so that the weights do not depend on n.
 COORDINATE_SCALE = 4.0
@@ -61,8 +69,10 @@ def _occupied_around(cells: torch.Tensor, others: torch.Tensor) -> torch.Tensor:
     return (table.gather(-1, found) == flat).reshape(around.shape).float()
 
 
-def token_features(positions: torch.Tensor, goal: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Module tokens ``(B, n, 58)`` and goal tokens ``(B, n, 5)`` (see the module docstring)."""
+def token_features(positions: torch.Tensor, goal: torch.Tensor,
+                   goal_neighbourhood: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """Module tokens ``(B, n, 58)`` and goal tokens ``(B, n, 5)``, or ``(B, n, 57)`` with
+    ``goal_neighbourhood`` (see the module docstring)."""
     distance = (goal[:, None, :, :] - positions[:, :, None, :]).abs().sum(-1).float()  # (B, module, goal cell)
     on_goal = distance == 0
     is_module0 = torch.zeros(positions.shape[:2], device=positions.device)
@@ -75,12 +85,14 @@ def token_features(positions: torch.Tensor, goal: torch.Tensor) -> tuple[torch.T
         _occupied_around(positions, positions),
         _occupied_around(positions, goal),
     ], dim=-1)
-    goals = torch.cat([
+    goals = [
         goal.float() / COORDINATE_SCALE,
         on_goal.any(-2)[..., None].float(),
         distance.amin(-2)[..., None] / COORDINATE_SCALE,
-    ], dim=-1)
-    return modules, goals
+    ]
+    if goal_neighbourhood:
+        goals += [_occupied_around(goal, positions), _occupied_around(goal, goal)]
+    return modules, torch.cat(goals, dim=-1)
 
 
 class _SelfAttention(nn.Module):
@@ -138,20 +150,23 @@ class ModuleFactorisedNet(nn.Module):
 
     @classmethod
     def from_config(cls, num_modules: int, num_actions: int, network) -> ModuleFactorisedNet:
-        """The network a ``network`` config mapping describes (``width``, ``layers``, ``heads``)."""
-        return cls(int(network["width"]), int(network["layers"]), int(network["heads"]))
+        """The network a ``network`` config mapping describes (``width``, ``layers``, ``heads``,
+        ``goal_neighbourhood``: absent in files written before it, which are without)."""
+        return cls(int(network["width"]), int(network["layers"]), int(network["heads"]),
+                   bool(network.get("goal_neighbourhood", False)))
 
-    def __init__(self, width: int = 128, layers: int = 2, heads: int = 4):
+    def __init__(self, width: int = 128, layers: int = 2, heads: int = 4, goal_neighbourhood: bool = False):
         super().__init__()
+        self.goal_neighbourhood = goal_neighbourhood
         self.module_in = nn.Linear(58, width)
-        self.goal_in = nn.Linear(5, width)
+        self.goal_in = nn.Linear(GOAL_TOKEN_FEATURES + GOAL_NEIGHBOURHOOD_FEATURES * goal_neighbourhood, width)
         self.blocks = nn.ModuleList(_Block(width, heads) for _ in range(layers))
         self.move_head = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, width), nn.ReLU(), nn.Linear(width, MOVES_PER_MODULE))
         self.noop_head = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, 1))
 
     def forward(self, positions: torch.Tensor, desired_goal: torch.Tensor) -> torch.Tensor:
         batch_shape, n = positions.shape[:-2], positions.shape[-2]
-        modules, goals = token_features(positions.reshape(-1, n, 3), desired_goal.reshape(-1, n, 3))
+        modules, goals = token_features(positions.reshape(-1, n, 3), desired_goal.reshape(-1, n, 3), self.goal_neighbourhood)
         x = torch.cat([self.module_in(modules), self.goal_in(goals)], dim=1)  # (B, 2n, width)
         for block in self.blocks:
             x = block(x)
@@ -166,3 +181,16 @@ class ModuleFactorisedNet(nn.Module):
             layer.weight.mul_(factor)
             layer.bias.mul_(factor)
         return self
+
+    @torch.no_grad()
+    def widened(self) -> ModuleFactorisedNet:
+        """A copy with ``goal_neighbourhood`` inputs whose weights are zero: the same outputs as
+        this network, so training from it starts where this one is."""
+        if self.goal_neighbourhood:
+            raise ValueError("the network has goal_neighbourhood inputs already")
+        wide = ModuleFactorisedNet(self.goal_in.out_features, len(self.blocks), self.blocks[0].attention.heads, True)
+        state = dict(self.state_dict())
+        state["goal_in.weight"] = torch.cat(
+            [state["goal_in.weight"], state["goal_in.weight"].new_zeros(self.goal_in.out_features, GOAL_NEIGHBOURHOOD_FEATURES)], dim=1)
+        wide.load_state_dict(state)
+        return wide.to(self.goal_in.weight.device).train(self.training)
