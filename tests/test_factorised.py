@@ -78,12 +78,12 @@ def test_config_and_checkpoint_round_trip(tmp_path):
 @pytest.mark.slow
 def test_a_tiny_factorised_run_learns_three_modules(tmp_path):
     cfg = compose_config("config", [
-        "modules=3", "epochs=15", "seed=0", "threads=1", "logger.progress=false", "network.kind=factorised",
+        "modules=3", "epochs=12", "seed=0", "threads=1", "logger.progress=false", "network.kind=factorised",
         "network.width=64", "network.layers=1", "network.heads=4",
     ])
     validate_config(cfg)
     results = train(cfg, tmp_path)
-    assert results["eval_success_sampled"] >= 0.8, results  # 0.925 measured (42 s on one loaded core)
+    assert results["eval_success_sampled"] >= 0.8, results  # 0.87 measured, the same twice (25 s on one loaded core; 15 epochs: 0.925, 47 s)
 
 
 TINY_RUN = ["collector.episodes_per_epoch=8", "gradient_steps_per_epoch=2", "buffer.batch_size=32", "buffer.slice_len=8",
