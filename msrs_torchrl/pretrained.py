@@ -59,7 +59,9 @@ class PretrainedModel:
     the starts and goals the paper's way, half random starts / uniform goals) or ``mixed``
     (growth goals from line and random starts, half each); ``seed``: its
     training seed; ``validated``: per protocol, the module counts it was measured at;
-    ``best``: per protocol, the module counts for which it is the registry's choice.
+    ``best``: per protocol, the module counts for which it is the registry's choice. The name is
+    ``<kind><trained_n>_<training>.pt``, with a variant before ``.pt`` where two files share
+    those (``factorised50_mixed_walls.pt``).
     """
 
     file: str
@@ -113,9 +115,14 @@ MODELS: tuple[PretrainedModel, ...] = (
     # then from its failures, at 20 modules and at 4, 6, 8 and 10 in the same network
     _model("factorised20_mixed.pt", "factorised", (4, 6, 8, 10, 14, 20), "mixed", 5,
            {"paper": (4, 6, 8, 10, 20, 50)}),
-    # At 20 by its search (500 of 500, 1.0511 x the bound against 1.0518); at 50 no model is
-    # served (plan() searches there: no search was measured with it, and 100 plans take hours).
+    # Served at 20 by its search (500 of 500, 1.0511 x the bound against 1.0518) until the file below.
     _model("factorised50_mixed.pt", "factorised", (4, 6, 8, 10, 14, 20, 30, 50), "mixed", 15,
+           {"paper": (4, 6, 8, 10, 20, 50)}),
+    # factorised50_mixed.pt distilled three more rounds on displaced-module endgames, anchored to
+    # it, with goal tokens that see their 26 neighbouring cells (network.goal_neighbourhood):
+    # the "walls" variant. At 20 by its search (500 of 500, 1.0503 x the bound against 1.0511);
+    # at 50 no model is served (plan() searches there, and 100 plans take hours).
+    _model("factorised50_mixed_walls.pt", "factorised", (4, 6, 8, 10, 14, 20, 30, 50), "mixed", 30,
            {"paper": (4, 6, 8, 10, 20, 50)}, {"paper": (20,)}),
 )
 

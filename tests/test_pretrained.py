@@ -205,6 +205,26 @@ def test_pretrained_fifty_module_distilled_policy():
             changed += 1
     assert changed >= 1
 
+def test_pretrained_fifty_module_walls_policy():
+    """pretrained/factorised50_mixed_walls.pt (factorised50_mixed.pt distilled three more rounds
+    on displaced-module endgames, anchored to it, goal tokens that see their 26 neighbouring
+    cells): measured 91.0% of 300 fresh 50-module line -> growth pairs in one opening-sampled
+    episode, against 87.7% (docs/large-n.md). On the sixteen seeded displaced-module endgames of
+    the test above, 60 steps: guarded 12 solved (factorised50_mixed.pt: 7), opening-sampled 13
+    (11). Deterministic: a floor against regression, not against noise."""
+    from msrs_torchrl.evaluation import displaced_module_pairs
+
+    torch.set_num_threads(1)
+    policy = msrs_torchrl.load_policy(PRETRAINED / "factorised50_mixed_walls.pt")
+    cfg = policy.config
+    assert policy.num_modules == 50 and cfg["network"]["goal_neighbourhood"] is True
+    assert cfg["distill"]["from"] == "pretrained/factorised50_mixed.pt"
+    assert (cfg["distill"]["anchor"], cfg["distill"]["displaced"], cfg["distill"]["epochs"]) == (0.5, 80, 8)
+    starts, goals = displaced_module_pairs(50, 16, torch.Generator().manual_seed(123))
+    assert msrs_torchrl.run_episodes(policy, starts, goals, 60, mode="guarded", seed=5).success_rate >= 11 / 16
+    assert msrs_torchrl.run_episodes(policy, starts, goals, 60, mode="opening_sampled", seed=5).success_rate >= 12 / 16
+
+
 @pytest.mark.parametrize("modules", [4, 6, 8, 10])
 def test_pretrained_twenty_module_distilled_policy_at_smaller_sizes(modules):
     """The same file at 4 to 10 modules, sampled, 60 seeded line -> growth goals: measured 100,

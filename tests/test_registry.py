@@ -35,7 +35,7 @@ EXPECTED = {
     ("paper", 9): "factorised8_paper.pt",
     ("paper", 10): "factorised10_paper.pt",
     ("paper", 14): "factorised14_paper.pt",
-    ("paper", 20): "factorised50_mixed.pt",
+    ("paper", 20): "factorised50_mixed_walls.pt",
     ("general", 4): "mlp4_general.pt",
     ("general", 6): "factorised6_general.pt",
     ("general", 8): "factorised6_general.pt",
@@ -58,8 +58,11 @@ def test_each_row_is_true_to_its_file(model):
     trained_on = {("line", "growth"): "paper", ("mixed", "growth"): "mixed"}.get(
         (cfg["env"]["start"], cfg["env"]["goal_sampler"]), "general")
     assert trained_on == model.training
-    # The name says what the file is: kind, the module count of its last stage, its training.
-    assert model.file == f"{model.kind}{model.trained_n}_{model.training}.pt"
+    # The name says what the file is: kind, the module count of its last stage, its training,
+    # and a variant where two files share those (factorised50_mixed_walls.pt).
+    assert re.fullmatch(rf"{model.kind}{model.trained_n}_{model.training}(_[a-z]+)?\.pt", model.file)
+    # "walls": goal tokens that see their neighbouring cells (network.goal_neighbourhood)
+    assert cfg["network"].get("goal_neighbourhood", False) == model.file.endswith("_walls.pt")
     for protocol, sizes in model.best.items():
         assert protocol in PROTOCOLS and set(sizes) <= set(model.validated[protocol])
     if model.kind == "mlp":  # an MLP runs at its own size only
