@@ -193,7 +193,11 @@ def test_goal_tokens_with_their_neighbourhood_see_a_walled_in_goal_cell():
     hold a module or a goal cell: an empty goal cell walled in on all six faces
     (``lattice.walled_in_cells``) has its six face-neighbour module bits set."""
     from msrs_torchrl.evaluation import displaced_module_pairs
-    from msrs_torchrl.networks.factorised import GOAL_TOKEN_FEATURES, _occupied_around, token_features
+    from msrs_torchrl.networks.factorised import (
+        GOAL_TOKEN_FEATURES,
+        _occupied_around,
+        token_features,
+    )
 
     starts, goals = displaced_module_pairs(20, 16, torch.Generator().manual_seed(0))
     _, narrow = token_features(starts, goals)

@@ -205,6 +205,7 @@ def test_pretrained_fifty_module_distilled_policy():
             changed += 1
     assert changed >= 1
 
+
 def test_pretrained_fifty_module_walls_policy():
     """pretrained/factorised50_mixed_walls.pt (factorised50_mixed.pt distilled three more rounds
     on displaced-module endgames, anchored to it, goal tokens that see their 26 neighbouring

@@ -113,6 +113,24 @@ def test_protocol_for_start():
     assert protocol_for_start(lattice.line_configuration(6).flip(0)) == "general"
 
 
+def test_plan_at_twenty_modules_with_the_defaults_searches_as_plan_py_does():
+    """plan(start, goal) above 13 modules: auto's beams (64, then 256) and depth (the training
+    horizon, 160 at 20 modules) are plan.py's, not the small sizes' 512 / 4,096 up to 64 moves,
+    which no 20-module plan from the line fits in."""
+    from msrs_torchrl.planning import plan_with_details
+    from msrs_torchrl.planning.planner import default_beam_widths, default_max_moves
+
+    assert (default_beam_widths(20), default_max_moves(20)) == ((64, 256), 160)
+    assert (default_beam_widths(10), default_max_moves(10)) == ((512, 4096), 64)
+    start = lattice.line_configuration(20)
+    goal = lattice.random_growth_goals(20, 1, generator=torch.Generator().manual_seed(7), avoid=start)[0]
+    result = plan_with_details(start, goal)
+    assert result.model == best_model(20, "paper").file and result.used == "search (beam 64)"
+    assert 64 < len(result.actions) <= 160
+    states = msrs_torchrl.replay_states(start, result.actions)  # raises on a forbidden move
+    assert bool(lattice.matches_goal(states[-1], goal))
+
+
 def test_plan_without_a_policy_uses_the_registry():
     from msrs_torchrl.planning import plan_with_details
 

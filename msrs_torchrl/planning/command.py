@@ -21,12 +21,10 @@ from pathlib import Path
 import torch
 
 from msrs_torchrl import lattice
-from msrs_torchrl.envs import default_max_steps
 from msrs_torchrl.lattice.geometry import FACES, MOVE_DISPLACEMENTS, MOVES_PER_MODULE
-from msrs_torchrl.planning.astar import ASTAR_MAX_MODULES
 from msrs_torchrl.planning.bounds import moves_lower_bound
 from msrs_torchrl.planning.exact import PathNotFoundError
-from msrs_torchrl.planning.planner import plan_with_details
+from msrs_torchrl.planning.planner import default_beam_widths, default_max_moves, plan_with_details
 
 __all__ = ["SHAPES", "PLAN_FORMAT", "read_cells", "resolve_pair", "describe_steps", "run_plan", "plan_json", "summary_line"]
 
@@ -229,8 +227,6 @@ def _policy_for(checkpoint, n: int):
     return load_policy(str(checkpoint), num_modules=n), str(checkpoint)
 
 
-#: ``max_moves: null`` searches this deep at least; more where plans are longer (``default_max_steps``).
-MIN_DEFAULT_MOVES = 64
 #: ``plan.py``'s drawn episodes per sampled rollout when ``rollout_tries`` is null: at 50
 #: modules the best of 4 solved 99 of 100 line pairs at 1.12 x the lower bound, one episode 91
 #: at 1.21 x, for about twice one episode's time (``experiments/rollout_tries.py``, docs/large-n.md).
@@ -243,19 +239,6 @@ DEFAULT_ROLLOUT_TRIES = 4
 #: within 2,000; docs/large-n.md, "Shortcuts"). Drawn tries stop at the first arrival, so the
 #: longer budget costs time only where every try is still on its way.
 ROLLOUT_HORIZONS = 2
-
-
-def default_max_moves(n: int) -> int:
-    """``plan.py``'s depth when ``max_moves`` is null: 64 moves, or the training horizon at
-    ``n`` modules where that is longer (80 at 14 modules, 160 at 20, 360 at 30)."""
-    return max(MIN_DEFAULT_MOVES, default_max_steps(n))
-
-
-def default_beam_widths(n: int) -> tuple[int, ...]:
-    """``plan.py``'s beams for ``method=auto`` when ``beam_widths`` is null: 512 then 4,096 to 13
-    modules; above, where a plan is tens of moves and each level costs more, 64 then 256 (the
-    beam that planned every pair measured at 14 to 50 modules, docs/large-n.md)."""
-    return (512, 4096) if n <= ASTAR_MAX_MODULES else (64, 256)
 
 
 def _options(cfg: dict, n: int) -> dict:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+from msrs_torchrl.envs import default_max_steps
 from msrs_torchrl.planning.astar import ASTAR_MAX_MODULES, Certificate, astar_search
 from msrs_torchrl.planning.bounds import moves_lower_bound
 from msrs_torchrl.planning.exact import PathNotFoundError
@@ -15,13 +16,30 @@ from msrs_torchrl.planning.rollout import policy_rollout
 from msrs_torchrl.planning.search import _check_single, policy_search
 from msrs_torchrl.planning.shortcut import shortcut_plan
 
-__all__ = ["plan", "plan_with_details", "PlanResult", "METHODS"]
+__all__ = ["plan", "plan_with_details", "PlanResult", "METHODS", "default_beam_widths", "default_max_moves"]
 
 #: ``exact``: the optimal plan (A*); ``bounded``: a plan within ``weight`` (1.1) times the
 #: optimum, certified (focal search); ``search``: policy-guided beam search; ``rollout``: one
 #: loop-free greedy episode of the policy; ``auto``: policy search with widening beams, then
 #: bounded search, then A*, each within ``time_limit`` seconds.
 METHODS = ("exact", "bounded", "search", "rollout", "auto")
+
+#: ``auto`` (and ``plan.py``'s ``max_moves: null``) searches this deep at least; more where
+#: plans are longer (``default_max_steps``).
+MIN_DEFAULT_MOVES = 64
+
+
+def default_max_moves(n: int) -> int:
+    """``auto``'s depth (and ``plan.py``'s when ``max_moves`` is null): 64 moves, or the
+    training horizon at ``n`` modules where that is longer (80 at 14 modules, 160 at 20, 360 at 30)."""
+    return max(MIN_DEFAULT_MOVES, default_max_steps(n))
+
+
+def default_beam_widths(n: int) -> tuple[int, ...]:
+    """``auto``'s beams (and ``plan.py``'s when ``beam_widths`` is null): 512 then 4,096 to 13
+    modules; above, where a plan is tens of moves and each level costs more, 64 then 256 (the
+    beam that planned every pair measured at 14 to 50 modules, docs/large-n.md)."""
+    return (512, 4096) if n <= ASTAR_MAX_MODULES else (64, 256)
 
 
 @dataclass
@@ -54,12 +72,16 @@ def _heuristic_search(start, goal, weight: float, time_limit: float | None, max_
     return result.actions, result.certificate
 
 
-def _auto(start, goal, policy, beam_widths=(512, 4096), max_depth: int = 64, exact: bool = True,
+def _auto(start, goal, policy, beam_widths=None, max_depth: int | None = None, exact: bool = True,
           weight: float = 1.1, time_limit: float | None = 120.0) -> tuple[list[int], str, Certificate | None]:
-    """Policy search at each of ``beam_widths`` in turn, then (``exact=True``) focal search
-    within ``weight`` x the optimum, then A*, each of the last two within ``time_limit``
+    """Policy search at each of ``beam_widths`` in turn (None: :func:`default_beam_widths`),
+    up to ``max_depth`` moves (None: :func:`default_max_moves`), then (``exact=True``) focal
+    search within ``weight`` x the optimum, then A*, each of the last two within ``time_limit``
     seconds: the learned planner's speed where it succeeds, a certified plan where it does
     not, and a clear error past the last."""
+    n = _check_single(start, None, "start", origin=True).shape[0]
+    beam_widths = default_beam_widths(n) if beam_widths is None else beam_widths
+    max_depth = default_max_moves(n) if max_depth is None else max_depth
     if isinstance(beam_widths, int) or not beam_widths:
         raise ValueError(f"beam_widths must be a non-empty sequence of ints, got {beam_widths!r}")
     for width in beam_widths:
@@ -67,7 +89,6 @@ def _auto(start, goal, policy, beam_widths=(512, 4096), max_depth: int = 64, exa
             return policy_search(policy, start, goal, beam_width=width, max_depth=max_depth), f"search (beam {width})", None
         except PathNotFoundError:
             continue
-    n = _check_single(start, None, "start", origin=True).shape[0]
     if n > ASTAR_MAX_MODULES:
         raise PathNotFoundError(
             f"policy search found no plan within {max_depth} moves at beam widths {list(beam_widths)}, and "
@@ -175,8 +196,9 @@ def plan(start, goal, method: str = "auto", policy=None, protocol: str | None = 
     """A valid list of global actions from ``start (n, 3)`` (module 0 at the origin) to
     ``goal`` (n cells containing the origin), by ``method``:
 
-    * ``"auto"`` (the default): policy search with ``policy`` at each of
-      ``beam_widths=(512, 4096)`` (up to ``max_depth=64`` moves), then, unless ``exact=False``,
+    * ``"auto"`` (the default): policy search with ``policy`` at each of ``beam_widths``
+      (to 13 modules 512 then 4,096, above 64 then 256) up to ``max_depth`` moves (64, or the
+      training horizon where longer: 160 at 20 modules), then, unless ``exact=False``,
       focal search within ``weight=1.1`` x the optimum, then A*, each within
       ``time_limit=120`` seconds;
     * ``"exact"``: an optimal plan by A* (:func:`~msrs_torchrl.planning.astar.astar_search`;
